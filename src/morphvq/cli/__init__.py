@@ -1,0 +1,3 @@
+"""morphvq.cli"""
+
+__all__: list[str] = []

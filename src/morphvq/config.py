@@ -1,0 +1,185 @@
+"""Typed, frozen settings for every stage, loadable from YAML with unknown keys rejected.
+
+Each dataclass is a plain value: it can be hashed into cache keys, saved beside every run and
+checkpoint, and reloaded exactly. Defaults are the ones chosen by ``benchmarks/`` (see
+``benchmarks/RESULTS.md`` for what was measured).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+from .errors import ConfigError
+
+__all__ = [
+    "ShapeSettings",
+    "NetworkConfig",
+    "LossWeights",
+    "TrainConfig",
+    "LandmarkConfig",
+    "config_from_dict",
+    "config_to_dict",
+    "load_yaml_config",
+]
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class ShapeSettings:
+    """How one mesh is turned into spectral operators (all of it enters the cache key)."""
+
+    n_basis: int = 128  # Laplace-Beltrami eigenpairs kept
+    n_wks: int = 256  # WKS energies
+    wks_variance_factor: float = 7.0  # s = factor * (log l_max - log l_1) / n_wks
+    n_complex_basis: int = 70  # connection-Laplacian eigenpairs
+    laplacian: str = "cotan"  # "cotan" (manifold meshes) or "robust" (robust-laplacian)
+    dtype: str = "float32"  # storage precision of dense operators
+    eigen_shift: float = 1e-8  # shift-invert sigma; tiny negative offset avoids singularity
+
+    def __post_init__(self) -> None:
+        _check_choice("laplacian", self.laplacian, ("cotan", "robust"))
+        _check_choice("dtype", self.dtype, ("float32", "float64"))
+        for name in ("n_basis", "n_wks", "n_complex_basis"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"ShapeSettings.{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """DiffusionNet feature extractor shape."""
+
+    in_features: str = "wks"  # "wks" or "xyz"
+    width: int = 128
+    n_blocks: int = 4
+    out_channels: int = 128
+    mlp_hidden_layers: int = 1  # hidden layers inside each block's per-vertex MLP
+    dropout: float = 0.0
+    n_diffusion_basis: int = 128  # eigenpairs used by spectral diffusion
+    with_gradient_features: bool = True
+
+    def __post_init__(self) -> None:
+        _check_choice("in_features", self.in_features, ("wks", "xyz"))
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f"NetworkConfig.dropout must be in [0, 1), got {self.dropout}")
+        if self.width < 1 or self.n_blocks < 1 or self.out_channels < 1:
+            raise ConfigError("NetworkConfig.width, n_blocks and out_channels must be >= 1")
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weight of every unsupervised loss term; the total is exactly the weighted sum."""
+
+    orthogonality: float = 1.0  # ||C C^T - I||^2 over the four maps (x 1/2)
+    coupling: float = 1.0  # ||C12 - C12_hat||^2 + ||C21 - C21_hat||^2
+    complex_orthogonality: float = 1.0  # ||Q Q^H - I||^2
+    bijectivity: float = 0.0  # ||C12 C21 - I||^2 (+ reverse); off in the authors' code
+    orthogonality_form: str = "CCt"  # "CCt" (authors' code) or "CtC" (paper eq. 1)
+
+    def __post_init__(self) -> None:
+        _check_choice("orthogonality_form", self.orthogonality_form, ("CCt", "CtC"))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Unsupervised training schedule."""
+
+    epochs: int = 5
+    batch_shapes: int = 4  # shapes per step; all m(m-1) ordered pairs inside are used
+    lr_start: float = 2e-4
+    lr_end: float = 2e-6
+    n_fmap_basis: int = 50  # eigenfunctions used for functional maps
+    n_complex_fmap_basis: int = 40  # connection-Laplacian eigenfunctions used for Q
+    fmap_lambda: float = 100.0
+    resolvent_gamma: float = 0.5
+    alpha_start: float = 1.0
+    alpha_end: float = 100.0
+    n_soft_samples: int = 2000  # vertices sampled for the soft point maps
+    mirror_probability: float = 0.5
+    gradient_clip: float = 1.0
+    random_state: int = 0
+    device: str = "auto"  # "auto", "cpu" or "cuda"
+    threads: int = 0  # torch intra-op threads; 0 leaves torch's default
+    losses: LossWeights = field(default_factory=LossWeights)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+
+    def __post_init__(self) -> None:
+        _check_choice("device", self.device, ("auto", "cpu", "cuda"))
+        if self.epochs < 1 or self.batch_shapes < 2:
+            raise ConfigError("TrainConfig.epochs must be >= 1 and batch_shapes >= 2")
+
+
+@dataclass(frozen=True)
+class LandmarkConfig:
+    """How maps become landmarks on every target."""
+
+    n_fmap_basis: int = 50
+    fmap_lambda: float = 100.0
+    zoomout_to: int = 100  # 0 disables ZoomOut refinement
+    zoomout_step: int = 5
+    zoomout_samples: int = 2000
+    transfer: str = "local_rigid"  # "vertex", "barycentric" or "local_rigid"
+    local_radius_mm: float = 1.5
+    combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
+    n_templates: int = 0  # 0 uses every template; otherwise keep the best-mapped ones
+    outlier_z: float = 3.5  # robust z-score above which a spread is flagged
+    random_state: int = 0
+
+    def __post_init__(self) -> None:
+        _check_choice("transfer", self.transfer, ("vertex", "barycentric", "local_rigid"))
+        _check_choice(
+            "combine",
+            self.combine,
+            ("median", "geometric_median", "trimmed_mean", "weighted_median"),
+        )
+
+
+def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{name}={value!r} is not one of {', '.join(map(repr, allowed))}")
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """Nested plain dict of a config dataclass (JSON/YAML serialisable)."""
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(cls: type[T], data: dict[str, Any], source: str = "config") -> T:
+    """Build ``cls`` from ``data``, recursing into nested dataclasses; unknown keys are errors."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping for {cls.__name__}, got {type(data)}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key(s) {unknown} for {cls.__name__}; allowed: {sorted(fields)}"
+        )
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        default = fields[name].default_factory  # type: ignore[misc]
+        nested = default() if default is not dataclasses.MISSING else fields[name].default
+        if dataclasses.is_dataclass(nested) and isinstance(value, dict):
+            kwargs[name] = config_from_dict(type(nested), value, f"{source}.{name}")
+        else:
+            kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{source}: {exc}") from exc
+
+
+def load_yaml_config(cls: type[T], path: str | Path) -> T:
+    """Read ``cls`` from a YAML (or JSON) file, rejecting unknown keys."""
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc})") from exc
+    data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    return config_from_dict(cls, data or {}, str(path))

@@ -1,0 +1,3 @@
+"""morphvq.evaluation"""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""morphvq.geometry"""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""morphvq.io"""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""morphvq.matching"""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""morphvq.nn"""
+
+__all__: list[str] = []

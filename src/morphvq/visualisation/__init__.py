@@ -1,0 +1,3 @@
+"""morphvq.visualisation"""
+
+__all__: list[str] = []
