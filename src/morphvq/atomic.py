@@ -24,7 +24,8 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     final = Path(path)
     final.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{final.name}.", suffix=suffix if suffix is not None else "".join(final.suffixes),
+        prefix=f".{final.name}.",
+        suffix=suffix if suffix is not None else "".join(final.suffixes),
         dir=final.parent,
     )
     os.close(fd)

@@ -1,0 +1,102 @@
+"""Precompute operators for many meshes in a process pool, each a pure per-mesh job."""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ShapeSettings
+from ..errors import MeshError
+from .cache import OperatorCache, operator_cache_key
+
+__all__ = ["PrecomputeOutcome", "precompute_operators"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PrecomputeOutcome:
+    """What happened to one mesh: its cache key, seconds spent, and an error line if any."""
+
+    name: str
+    key: str
+    seconds: float
+    cached: bool
+    error: str | None = None
+
+
+def _precompute_one(
+    cache_dir: str, name: str, vertices: np.ndarray, faces: np.ndarray, settings: ShapeSettings
+) -> PrecomputeOutcome:
+    started = time.perf_counter()
+    cache = OperatorCache(cache_dir)
+    key = operator_cache_key(vertices, faces, settings)
+    if cache.load(key) is not None:
+        return PrecomputeOutcome(name, key, time.perf_counter() - started, cached=True)
+    try:
+        cache.get_or_compute(vertices, faces, settings, source=name)
+    except MeshError as exc:
+        return PrecomputeOutcome(name, key, time.perf_counter() - started, False, str(exc))
+    return PrecomputeOutcome(name, key, time.perf_counter() - started, cached=False)
+
+
+def precompute_operators(
+    meshes: Sequence[tuple[str, np.ndarray, np.ndarray]],
+    cache_dir: str | Path,
+    settings: ShapeSettings = ShapeSettings(),
+    n_jobs: int | None = None,
+    progress: Callable[[PrecomputeOutcome], None] | None = None,
+) -> list[PrecomputeOutcome]:
+    """Fill the cache for every ``(name, vertices, faces)``; failures are reported, not raised.
+
+    Parameters
+    ----------
+    meshes : sequence of (name, (n, 3) float64, (m, 3) int64)
+    cache_dir : path
+    settings : ShapeSettings
+    n_jobs : int, optional
+        Worker processes; default ``os.cpu_count()``; 1 runs in this process.
+    progress : callable, optional
+        Called with each finished :class:`PrecomputeOutcome` (the CLI drives a bar with it).
+
+    Returns
+    -------
+    list of PrecomputeOutcome, in input order
+    """
+    n_jobs = n_jobs or os.cpu_count() or 1
+    outcomes: list[PrecomputeOutcome] = []
+    if n_jobs == 1 or len(meshes) <= 1:
+        for name, vertices, faces in meshes:
+            outcome = _precompute_one(str(cache_dir), name, vertices, faces, settings)
+            outcomes.append(outcome)
+            if progress:
+                progress(outcome)
+        return outcomes
+    # Each worker runs single-threaded BLAS so n_jobs processes do not oversubscribe cores.
+    with ProcessPoolExecutor(max_workers=n_jobs, initializer=_single_thread_worker) as pool:
+        futures = [
+            pool.submit(_precompute_one, str(cache_dir), name, vertices, faces, settings)
+            for name, vertices, faces in meshes
+        ]
+        for future in futures:
+            outcome = future.result()
+            outcomes.append(outcome)
+            if progress:
+                progress(outcome)
+    return outcomes
+
+
+def _single_thread_worker() -> None:
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:  # threadpoolctl ships with scipy's stack; without it BLAS stays default
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
