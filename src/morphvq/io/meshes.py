@@ -1,0 +1,513 @@
+"""Mesh files in and out, with vertex order kept exactly as stored.
+
+Landmark transfer refers to vertices by index, so a loader that merges duplicate vertices or
+drops unused ones silently corrupts every downstream result. Every reader here therefore keeps
+the file's vertex order and coordinates, and every failure is a :class:`~morphvq.errors.MeshError`
+that names the file and the fix instead of a parser traceback.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import MeshError
+
+__all__ = [
+    "SUPPORTED_MESH_EXTENSIONS",
+    "MeshData",
+    "read_mesh",
+    "validate_mesh_arrays",
+    "write_mesh",
+]
+
+logger = logging.getLogger(__name__)
+
+_TRIMESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off")
+_MESHIO_EXTENSIONS = (".vtk", ".vtu")
+_VTK_EXTENSIONS = (".vtp",)
+SUPPORTED_MESH_EXTENSIONS: tuple[str, ...] = (
+    _TRIMESH_EXTENSIONS + _MESHIO_EXTENSIONS + _VTK_EXTENSIONS
+)
+
+# What the parsers raise on malformed input; anything else is a bug and should propagate.
+_PARSE_ERRORS = (
+    ValueError,
+    IndexError,
+    KeyError,
+    TypeError,
+    EOFError,
+    UnicodeDecodeError,
+    struct.error,
+)
+_REPAIR_HINT = "run `morphvq prepare` on it, which repairs or removes bad vertices and faces"
+
+
+@dataclass(frozen=True)
+class MeshData:
+    """A triangle mesh exactly as read from disk, before any repair or normalisation.
+
+    The arrays are made read-only so that cached operators computed from them can never go
+    stale.
+
+    Attributes
+    ----------
+    vertices : (n_vertices, 3) float64
+        Coordinates in the file's own units and frame.
+    faces : (n_faces, 3) int64
+        Zero-based vertex indices of each triangle.
+    source : str or None
+        File the mesh came from, used in error messages.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        vertices = np.array(self.vertices, dtype=np.float64)
+        faces_in = np.asarray(self.faces)
+        validate_mesh_arrays(vertices, faces_in, self.source, check_geometry=False)
+        faces = np.array(faces_in, dtype=np.int64)
+        vertices.setflags(write=False)
+        faces.setflags(write=False)
+        object.__setattr__(self, "vertices", vertices)
+        object.__setattr__(self, "faces", faces)
+
+    @property
+    def n_vertices(self) -> int:
+        """Number of vertices."""
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        """Number of triangles."""
+        return int(self.faces.shape[0])
+
+
+def validate_mesh_arrays(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    source: str | os.PathLike | None,
+    *,
+    check_geometry: bool = True,
+) -> None:
+    """Reject arrays that would crash or silently corrupt the geometry stage.
+
+    Parameters
+    ----------
+    vertices : (n_vertices, 3) float array
+    faces : (n_faces, 3) integer array
+        Zero-based indices; both ends of the range are checked (an index of 99 on a
+        4-vertex mesh and a negative index are both errors).
+    source : str, path or None
+        Named in error messages.
+    check_geometry : bool, default True
+        Also require finite coordinates and no face that repeats a vertex. The repair stage
+        turns this off so it can receive a mesh with NaNs and fix it.
+
+    Raises
+    ------
+    MeshError
+        Naming ``source``, what is wrong and how to fix it.
+    """
+    where = str(source) if source is not None else "mesh"
+    vertices = np.asarray(vertices)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise MeshError(
+            f"{where}: vertices must have shape (n_vertices, 3), got {vertices.shape}; "
+            "only 3D meshes are supported"
+        )
+    if vertices.shape[0] == 0:
+        raise MeshError(f"{where}: the mesh has no vertices; check that the file is not empty")
+    if not np.issubdtype(vertices.dtype, np.number) or np.issubdtype(
+        vertices.dtype, np.complexfloating
+    ):
+        raise MeshError(f"{where}: vertex coordinates must be real numbers, got {vertices.dtype}")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(
+            f"{where}: faces must have shape (n_faces, 3) (triangles), got {faces.shape}; "
+            "triangulate the mesh first"
+        )
+    if faces.shape[0] == 0:
+        raise MeshError(
+            f"{where}: the mesh has no faces (a point cloud); morphvq needs a triangle surface, "
+            "reconstruct one (e.g. Poisson reconstruction) before landmarking"
+        )
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise MeshError(
+            f"{where}: face indices must be integers, got {faces.dtype}; "
+            "cast them with faces.astype(np.int64) if they are whole numbers"
+        )
+    n_vertices = vertices.shape[0]
+    low, high = int(faces.min()), int(faces.max())
+    if low < 0 or high >= n_vertices:
+        bad_rows = np.flatnonzero(np.any((faces < 0) | (faces >= n_vertices), axis=1))
+        raise MeshError(
+            f"{where}: face indices must lie in [0, {n_vertices - 1}] for {n_vertices} vertices, "
+            f"found range [{low}, {high}] in {bad_rows.size} face(s) (first: face {bad_rows[0]}); "
+            "the file is corrupt or its faces are 1-based"
+        )
+    if not check_geometry:
+        return
+    finite_rows = np.all(np.isfinite(vertices), axis=1)
+    if not np.all(finite_rows):
+        n_nan = int(np.count_nonzero(np.any(np.isnan(vertices), axis=1)))
+        n_bad = int(np.count_nonzero(~finite_rows))
+        raise MeshError(
+            f"{where}: {n_bad} of {n_vertices} vertex rows are not finite "
+            f"({n_nan} NaN, {n_bad - n_nan} infinite); {_REPAIR_HINT}"
+        )
+    repeated = (
+        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    )
+    if np.any(repeated):
+        raise MeshError(
+            f"{where}: {int(np.count_nonzero(repeated))} degenerate face(s) repeat a vertex "
+            f"(first: face {int(np.flatnonzero(repeated)[0])}); {_REPAIR_HINT}"
+        )
+
+
+def read_mesh(path: str | os.PathLike, validate: bool = True) -> MeshData:
+    """Read a triangle mesh without merging, dropping or reordering any vertex.
+
+    Parameters
+    ----------
+    path : str or path
+        A ``.ply``, ``.obj``, ``.stl``, ``.off`` (via trimesh), ``.vtk``, ``.vtu`` (via meshio)
+        or ``.vtp`` (via the optional ``vtk`` package) file. Polygon faces are split into
+        triangles with a logged note.
+    validate : bool, default True
+        Check finiteness and degenerate faces. ``False`` still rejects unreadable files and
+        out-of-range indices, but lets the repair stage receive NaN coordinates.
+
+    Returns
+    -------
+    MeshData
+
+    Raises
+    ------
+    MeshError
+        Missing file, unsupported extension, truncated or corrupt file, a point cloud,
+        an empty mesh, or (with ``validate``) non-finite coordinates and degenerate faces.
+    """
+    path = Path(path)
+    extension = _extension(path)
+    if not path.exists():
+        raise MeshError(f"{path}: mesh file not found; check the path and the folder name")
+    if path.is_dir():
+        raise MeshError(f"{path}: is a folder, not a mesh file; pass one of the files inside it")
+    if extension not in SUPPORTED_MESH_EXTENSIONS:
+        raise MeshError(
+            f"{path}: unsupported mesh extension {extension or '(none)'!r}; "
+            f"supported: {', '.join(SUPPORTED_MESH_EXTENSIONS)}. Convert the file (e.g. with "
+            "MeshLab or Slicer) to one of these"
+        )
+    if path.stat().st_size == 0:
+        raise MeshError(f"{path}: the file is empty (0 bytes); re-export the mesh")
+    if extension in _TRIMESH_EXTENSIONS:
+        vertices, faces = _read_with_trimesh(path, extension)
+    elif extension in _MESHIO_EXTENSIONS:
+        vertices, faces = _read_with_meshio(path)
+    else:
+        vertices, faces = _read_with_vtk(path)
+    if extension == ".stl":
+        logger.info(
+            "%s: STL stores each triangle separately, so vertices are not shared between faces",
+            path,
+        )
+    validate_mesh_arrays(vertices, faces, path, check_geometry=validate)
+    return MeshData(vertices=vertices, faces=faces, source=str(path))
+
+
+def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> Path:
+    """Write a triangle mesh atomically, choosing the format from the extension.
+
+    ``.ply`` (binary, float64, so coordinates round-trip exactly), ``.obj`` and ``.off``
+    (text with 17 significant digits, also exact) are written here; ``.stl`` through trimesh
+    (binary float32, the format's limit); ``.vtk``/``.vtu`` through meshio; ``.vtp`` through the
+    optional ``vtk`` package.
+
+    Parameters
+    ----------
+    path : str or path
+    vertices : (n_vertices, 3) float array
+    faces : (n_faces, 3) integer array
+
+    Returns
+    -------
+    Path
+        The written file.
+
+    Raises
+    ------
+    MeshError
+        Invalid arrays or an unsupported extension.
+    """
+    path = Path(path)
+    extension = _extension(path)
+    if extension not in SUPPORTED_MESH_EXTENSIONS:
+        raise MeshError(
+            f"{path}: cannot write mesh extension {extension or '(none)'!r}; "
+            f"choose one of {', '.join(SUPPORTED_MESH_EXTENSIONS)}"
+        )
+    validate_mesh_arrays(vertices, faces, path)
+    if extension in _VTK_EXTENSIONS:
+        _import_vtk(path)  # fail before creating a temporary file, naming the real path
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    writers = {
+        ".ply": _write_ply,
+        ".obj": _write_obj,
+        ".off": _write_off,
+        ".stl": _write_stl,
+        ".vtk": _write_meshio,
+        ".vtu": _write_meshio,
+        ".vtp": _write_vtp,
+    }
+    with atomic_path(path) as tmp:
+        writers[extension](tmp, vertices, faces)
+    return path
+
+
+def _extension(path: Path) -> str:
+    return path.suffix.lower()
+
+
+def _declared_counts(path: Path, extension: str) -> tuple[int | None, int | None]:
+    """Vertex and face counts the file claims, for diagnostics; ``None`` when unknown."""
+    if extension == ".ply":
+        with open(path, "rb") as handle:
+            head = handle.read(65536)
+        counts: dict[str, int] = {}
+        for raw in head.split(b"end_header")[0].splitlines():
+            parts = raw.decode("ascii", errors="replace").split()
+            if len(parts) == 3 and parts[0] == "element" and parts[2].isdigit():
+                counts[parts[1]] = int(parts[2])
+        return counts.get("vertex"), counts.get("face")
+    if extension == ".off":
+        with open(path, encoding="ascii", errors="replace") as handle:
+            for line in handle:
+                parts = line.split("#")[0].split()
+                if not parts or parts[0].upper().endswith("OFF") and len(parts) == 1:
+                    continue
+                if parts[0].upper().endswith("OFF"):
+                    parts = parts[1:]
+                if len(parts) >= 2 and parts[0].isdigit() and parts[1].isdigit():
+                    return int(parts[0]), int(parts[1])
+                return None, None
+        return None, None
+    if extension == ".obj":
+        n_vertices = n_faces = 0
+        with open(path, "rb") as handle:
+            for line in handle:
+                if line.startswith(b"v "):
+                    n_vertices += 1
+                elif line.startswith(b"f "):
+                    n_faces += 1
+        return n_vertices, n_faces
+    return None, None
+
+
+def _read_with_trimesh(path: Path, extension: str) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    # process=False keeps duplicate vertices; maintain_order stops the OBJ loader from
+    # re-indexing vertices by texture coordinate or dropping unused ones.
+    options = {"maintain_order": True} if extension == ".obj" else {}
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False, **options)
+    except _PARSE_ERRORS as error:
+        raise MeshError(
+            f"{path}: cannot parse the {extension} file, it looks truncated or corrupt "
+            f"({type(error).__name__}: {error}); re-export or re-download it"
+        ) from None
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    declared_vertices, declared_faces = _declared_counts(path, extension)
+    if faces.shape[0] == 0:
+        if declared_vertices and not declared_faces:
+            raise MeshError(
+                f"{path}: the file holds {declared_vertices} points but no faces (a point "
+                "cloud); morphvq needs a triangle surface, reconstruct one first"
+            )
+        raise MeshError(
+            f"{path}: no triangles could be read (the mesh is empty or not a {extension} file); "
+            "re-export the mesh"
+        )
+    if declared_vertices is not None and vertices.shape[0] != declared_vertices:
+        raise MeshError(
+            f"{path}: the file declares {declared_vertices} vertices but {vertices.shape[0]} "
+            "were read; the file is corrupt, re-export it"
+        )
+    if declared_faces is not None and faces.shape[0] > declared_faces:
+        logger.info(
+            "%s: split %d polygon faces into %d triangles",
+            path,
+            declared_faces,
+            faces.shape[0],
+        )
+    return vertices, faces
+
+
+def _triangulate_cells(cell_type: str, cells: np.ndarray) -> np.ndarray | None:
+    """Triangles from one meshio cell block, fanning quads and polygons; None if not a surface."""
+    cells = np.asarray(cells, dtype=np.int64)
+    if cell_type == "triangle":
+        return cells
+    if cell_type == "quad" or cell_type.startswith("polygon"):
+        corners = cells.shape[1]
+        fans = [cells[:, [0, k, k + 1]] for k in range(1, corners - 1)]
+        return np.stack(fans, axis=1).reshape(-1, 3)
+    return None
+
+
+def _read_with_meshio(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    import meshio
+
+    try:
+        mesh = meshio.read(str(path))
+    except (*_PARSE_ERRORS, meshio.ReadError) as error:
+        raise MeshError(
+            f"{path}: cannot parse the file, it looks truncated or corrupt "
+            f"({type(error).__name__}: {error}); re-export or re-download it"
+        ) from None
+    vertices = np.asarray(mesh.points, dtype=np.float64)
+    blocks, ignored, polygons = [], [], 0
+    for block in mesh.cells:
+        triangles = _triangulate_cells(block.type, block.data)
+        if triangles is None:
+            ignored.append(block.type)
+            continue
+        if block.type != "triangle":
+            polygons += len(block.data)
+        blocks.append(triangles)
+    if not blocks:
+        found = ", ".join(sorted(set(ignored))) or "none"
+        raise MeshError(
+            f"{path}: no surface faces found (cell types: {found}); morphvq needs a triangle "
+            "surface, extract it (e.g. Slicer or ParaView 'Extract Surface') first"
+        )
+    if ignored:
+        logger.info("%s: ignored non-surface cells: %s", path, ", ".join(sorted(set(ignored))))
+    if polygons:
+        logger.info("%s: split %d polygon faces into triangles", path, polygons)
+    return vertices, np.concatenate(blocks, axis=0)
+
+
+def _import_vtk(path: Path):
+    try:
+        import vtk
+    except ImportError:
+        raise MeshError(
+            f"{path}: .vtp files need the optional `vtk` package (meshio cannot read or write "
+            "them); install it with `pip install vtk`, or convert the file to .vtk or .ply"
+        ) from None
+    return vtk
+
+
+def _read_with_vtk(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    vtk = _import_vtk(path)
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    reader = vtk.vtkXMLPolyDataReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    if reader.GetErrorCode() != 0:
+        raise MeshError(f"{path}: VTK could not read the file, it looks corrupt; re-export it")
+    data = reader.GetOutput()
+    if data is None or data.GetPoints() is None:
+        raise MeshError(f"{path}: the file holds no points; re-export the mesh")
+    vertices = np.asarray(vtk_to_numpy(data.GetPoints().GetData()), dtype=np.float64)
+    polys = data.GetPolys()
+    offsets = np.asarray(vtk_to_numpy(polys.GetOffsetsArray()), dtype=np.int64)
+    connectivity = np.asarray(vtk_to_numpy(polys.GetConnectivityArray()), dtype=np.int64)
+    triangles = []
+    for start, stop in zip(offsets[:-1], offsets[1:], strict=True):
+        corners = connectivity[start:stop]
+        triangles.extend(
+            [corners[0], corners[k], corners[k + 1]] for k in range(1, len(corners) - 1)
+        )
+    if len(triangles) > polys.GetNumberOfCells():
+        logger.info("%s: split polygon faces into %d triangles", path, len(triangles))
+    return vertices, np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+
+
+def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment written by morphvq\n"
+        f"element vertex {len(vertices)}\n"
+        "property double x\nproperty double y\nproperty double z\n"
+        f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    face_records = np.empty(len(faces), dtype=[("count", "u1"), ("indices", "<i4", (3,))])
+    face_records["count"] = 3
+    face_records["indices"] = faces
+    with open(path, "wb") as handle:
+        handle.write(header.encode("ascii"))
+        handle.write(vertices.astype("<f8").tobytes())
+        handle.write(face_records.tobytes())
+
+
+def _format_rows(prefix: str, rows: np.ndarray, template: str) -> str:
+    return "".join(prefix + template % tuple(row) + "\n" for row in rows.tolist())
+
+
+def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    text = "# written by morphvq\n"
+    text += _format_rows("v ", vertices, "%.17g %.17g %.17g")
+    text += _format_rows("f ", faces + 1, "%d %d %d")
+    with open(path, "w", encoding="ascii") as handle:
+        handle.write(text)
+
+
+def _write_off(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    text = f"OFF\n{len(vertices)} {len(faces)} 0\n"
+    text += _format_rows("", vertices, "%.17g %.17g %.17g")
+    text += _format_rows("3 ", faces, "%d %d %d")
+    with open(path, "w", encoding="ascii") as handle:
+        handle.write(text)
+
+
+def _write_stl(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    import trimesh
+
+    trimesh.Trimesh(vertices=vertices, faces=faces, process=False).export(
+        str(path), file_type="stl"
+    )
+
+
+def _write_meshio(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    import meshio
+
+    file_format = "vtu" if path.suffix.lower() == ".vtu" else "vtk"
+    meshio.write(str(path), meshio.Mesh(vertices, [("triangle", faces)]), file_format=file_format)
+
+
+def _write_vtp(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    vtk = _import_vtk(path)
+    from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+
+    points = vtk.vtkPoints()
+    points.SetData(numpy_to_vtk(vertices, deep=True))
+    cells = vtk.vtkCellArray()
+    offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
+    cells.SetData(
+        numpy_to_vtkIdTypeArray(offsets, deep=True),
+        numpy_to_vtkIdTypeArray(faces.ravel(), deep=True),
+    )
+    data = vtk.vtkPolyData()
+    data.SetPoints(points)
+    data.SetPolys(cells)
+    writer = vtk.vtkXMLPolyDataWriter()
+    writer.SetFileName(str(path))
+    writer.SetInputData(data)
+    if writer.Write() != 1:
+        raise MeshError(f"{path}: VTK failed to write the file; check the folder is writable")
