@@ -154,7 +154,7 @@ def _parse_frame(value: str, where: str) -> str:
     frame = _LEGACY_FRAME_CODES.get(frame, frame)
     if frame not in _FRAMES:
         raise LandmarkError(
-            f"{where}: unknown coordinate system {value!r}; expected LPS or RAS "
+            f"{where}: unknown coordinate system {value.strip()!r}; expected LPS or RAS "
             "(or the legacy codes 0 = RAS, 1 = LPS). Re-save the file from Slicer"
         )
     return frame
