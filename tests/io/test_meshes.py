@@ -238,3 +238,29 @@ def test_declared_counts_parse_headers(tmp_path):
     path = tmp_path / "a.off"
     path.write_text("OFF # comment\n# another\n4 1 0\n")
     assert meshes_module._declared_counts(path, ".off") == (4, 1)
+
+
+def test_truncated_ascii_ply_is_not_read_as_a_smaller_mesh(tmp_path):
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    faces = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+    header = (
+        "ply\nformat ascii 1.0\nelement vertex 4\nproperty double x\nproperty double y\n"
+        "property double z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    body = "".join(f"{x} {y} {z}\n" for x, y, z in vertices)
+    body += "".join(f"3 {a} {b} {c}\n" for a, b, c in faces[:2])
+    path = tmp_path / "cut.ply"
+    path.write_text(header + body)
+    with pytest.raises(MeshError, match="declares 4 faces but only 2 triangles were read"):
+        read_mesh(path)
+
+
+def test_multi_object_obj_keeps_vertex_order(tmp_path):
+    path = tmp_path / "multi.obj"
+    path.write_text(
+        "o one\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\no two\nv 0 0 1\nv 2 2 2\n"
+        "f 4 5 6\no three\nf 1 2 3\n"
+    )
+    mesh = read_mesh(path)
+    np.testing.assert_array_equal(mesh.vertices[[3, 5]], [[5, 5, 5], [2, 2, 2]])
+    assert sorted(map(tuple, mesh.faces.tolist())) == [(0, 1, 2), (3, 4, 5)]

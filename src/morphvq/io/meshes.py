@@ -308,9 +308,10 @@ def _declared_counts(path: Path, extension: str) -> tuple[int | None, int | None
         n_vertices = n_faces = 0
         with open(path, "rb") as handle:
             for line in handle:
-                if line.startswith(b"v "):
+                keyword = line.split(None, 1)[:1]
+                if keyword == [b"v"]:
                     n_vertices += 1
-                elif line.startswith(b"f "):
+                elif keyword == [b"f"]:
                     n_faces += 1
         return n_vertices, n_faces
     return None, None
@@ -346,6 +347,11 @@ def _read_with_trimesh(path: Path, extension: str) -> tuple[np.ndarray, np.ndarr
         raise MeshError(
             f"{path}: the file declares {declared_vertices} vertices but {vertices.shape[0]} "
             "were read; the file is corrupt, re-export it"
+        )
+    if declared_faces is not None and faces.shape[0] < declared_faces:
+        raise MeshError(
+            f"{path}: the file declares {declared_faces} faces but only {faces.shape[0]} "
+            "triangles were read; the file is truncated or corrupt, re-export it"
         )
     if declared_faces is not None and faces.shape[0] > declared_faces:
         logger.info(
