@@ -276,7 +276,7 @@ def uncertainty_figure(
     sizes = 30 + 170 * np.clip(np.nan_to_num(spread, nan=vmax) / vmax, 0, 1)
 
     figure = _new_figure(figsize, dpi)
-    grid = figure.add_gridspec(1, 3, width_ratios=[1, 1, 0.04], left=0.02, right=0.93, wspace=0.05)
+    grid = figure.add_gridspec(1, 2, left=0.01, right=0.88, wspace=0.08)
     scatter = None
     for column, side in enumerate(("front", "back")):
         ax = figure.add_subplot(grid[0, column])
@@ -318,7 +318,7 @@ def uncertainty_figure(
                 bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.7),
             )
         ax.set_title(side, fontsize=11)
-    colorbar_ax = figure.add_subplot(grid[0, 2])
+    colorbar_ax = figure.add_axes((0.92, 0.15, 0.015, 0.7))
     figure.colorbar(scatter, cax=colorbar_ax, label="uncertainty (mm)")
     if title:
         figure.suptitle(title, fontsize=13)

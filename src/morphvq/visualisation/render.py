@@ -260,7 +260,7 @@ def correspondence_figure(
     *,
     source_colors: np.ndarray | None = None,
     titles: tuple[str, str] = ("source", "target"),
-    figsize: tuple[float, float] = (10.0, 8.0),
+    figsize: tuple[float, float] = (12.0, 6.5),
     dpi: float = 120,
 ) -> Path:
     """Picture of a point-to-point map: source coloured smoothly, colours pulled to the target.
@@ -305,7 +305,9 @@ def correspondence_figure(
     colors = coordinate_colors(source_vertices) if source_colors is None else source_colors
     colors = np.asarray(colors, dtype=np.float64)
     figure = _new_figure(figsize, dpi)
-    grid = figure.add_gridspec(2, 2, wspace=0.02, hspace=0.08)
+    grid = figure.add_gridspec(
+        2, 2, left=0.01, right=0.99, top=0.95, bottom=0.02, wspace=0.02, hspace=0.12
+    )
     panels = [
         (source_vertices, source_faces, colors, titles[0]),
         (target_vertices, target_faces, colors[p2p], titles[1]),
