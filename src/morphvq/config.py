@@ -79,9 +79,12 @@ class LossWeights:
     complex_orthogonality: float = 1.0  # ||Q Q^H - I||^2
     bijectivity: float = 0.0  # ||C12 C21 - I||^2 (+ reverse); off in the authors' code
     orthogonality_form: str = "CCt"  # "CCt" (authors' code) or "CtC" (paper eq. 1)
+    # "all": 1/2 sum over C12, C21, C12_hat, C21_hat (code); "main": C12 + C21 (paper eq. 1)
+    orthogonality_maps: str = "all"
 
     def __post_init__(self) -> None:
         _check_choice("orthogonality_form", self.orthogonality_form, ("CCt", "CtC"))
+        _check_choice("orthogonality_maps", self.orthogonality_maps, ("all", "main"))
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,8 @@ class TrainConfig:
 
     epochs: int = 5
     batch_shapes: int = 4  # shapes per step; all m(m-1) ordered pairs inside are used
+    # 0: ceil(N(N-1) / (m(m-1))) steps, i.e. every ordered pair once per epoch on average
+    steps_per_epoch: int = 0
     lr_start: float = 2e-4
     lr_end: float = 2e-6
     n_fmap_basis: int = 50  # eigenfunctions used for functional maps
@@ -111,6 +116,8 @@ class TrainConfig:
         _check_choice("device", self.device, ("auto", "cpu", "cuda"))
         if self.epochs < 1 or self.batch_shapes < 2:
             raise ConfigError("TrainConfig.epochs must be >= 1 and batch_shapes >= 2")
+        if self.steps_per_epoch < 0:
+            raise ConfigError("TrainConfig.steps_per_epoch must be >= 0 (0: from the pairs)")
 
 
 @dataclass(frozen=True)
