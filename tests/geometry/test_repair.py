@@ -57,14 +57,26 @@ def test_nan_vertex_is_dropped_and_hole_filled(sphere, caplog):
 
 def test_duplicate_and_degenerate_faces_are_removed(sphere, caplog):
     vertices, faces = sphere
-    broken = np.vstack([faces, faces[:2], faces[5:6, ::-1], [[0, 0, 1]]])
+    broken = np.vstack([faces, faces[:2], [[0, 0, 1]]])
     with caplog.at_level(logging.INFO, logger="morphvq.geometry.repair"):
         result = repair_mesh(vertices, broken, source=SOURCE)
     assert _steps(result) == ["degenerate_faces", "duplicate_faces"]
     counts = {repair.step: repair.count for repair in result.repairs}
-    assert counts == {"degenerate_faces": 1, "duplicate_faces": 3}
-    assert any("duplicate" in message for message in caplog.messages)
+    assert counts == {"degenerate_faces": 1, "duplicate_faces": 2}
+    assert any("duplicate" in message and SOURCE in message for message in caplog.messages)
     np.testing.assert_array_equal(result.faces, faces)
+
+
+def test_opposite_winding_pair_cancels(sphere):
+    vertices, faces = sphere
+    # A face plus its reverse is a zero-thickness membrane: both copies go, the hole is refilled.
+    result = repair_mesh(vertices, np.vstack([faces, faces[5:6, ::-1]]), source=SOURCE)
+    assert _steps(result) == ["duplicate_faces", "holes"]
+    assert result.repairs[0].count == 2
+    assert check_mesh(result.vertices, result.faces).is_clean
+    assert {tuple(np.sort(face)) for face in result.faces} == {
+        tuple(np.sort(face)) for face in faces
+    }
 
 
 def test_largest_component_is_kept(sphere, caplog):

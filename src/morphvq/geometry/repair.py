@@ -132,11 +132,38 @@ def _drop_bad_elements(state: _State) -> None:
             np.count_nonzero(degenerate),
         )
     if len(state.faces):
-        _, first = np.unique(face_keys(state.faces), return_index=True)
-        if len(first) < len(state.faces):
-            n_duplicate = len(state.faces) - len(first)
-            state.keep_faces(np.sort(first))
-            state.record("duplicate_faces", f"removed {n_duplicate} duplicate faces", n_duplicate)
+        _drop_duplicate_faces(state)
+
+
+def _drop_duplicate_faces(state: _State) -> None:
+    """Keep one copy of repeated faces; a pair with opposite windings cancels out entirely.
+
+    Marching cubes can emit a triangle and its reverse (a zero-thickness membrane); keeping
+    either copy would leave three faces on its edges, removing both restores the surface.
+    """
+    faces = state.faces
+    keys, first, inverse = np.unique(face_keys(faces), return_index=True, return_inverse=True)
+    if len(keys) == len(faces):
+        return
+    start = np.argmin(faces, axis=1)[:, None]
+    rotated = np.take_along_axis(faces, (start + np.arange(3)) % 3, axis=1)
+    winding = np.where(rotated[:, 1] < rotated[:, 2], 1, -1)
+    net = np.bincount(inverse, weights=winding, minlength=len(keys))
+    # Per group keep the first face whose winding agrees with the net; none when net is 0.
+    agrees = winding == np.sign(net[inverse])
+    candidate = np.where(agrees, np.arange(len(faces)), len(faces))
+    chosen = np.full(len(keys), len(faces))
+    np.minimum.at(chosen, inverse, candidate)
+    keep = np.zeros(len(faces), dtype=bool)
+    keep[chosen[chosen < len(faces)]] = True
+    n_removed = len(faces) - int(np.count_nonzero(keep))
+    n_cancelled = int(np.count_nonzero(net == 0))
+    state.keep_faces(keep)
+    state.record(
+        "duplicate_faces",
+        f"removed {n_removed} duplicate faces ({n_cancelled} opposite-winding pairs cancelled)",
+        n_removed,
+    )
 
 
 def _split_non_manifold_vertices(state: _State) -> None:
