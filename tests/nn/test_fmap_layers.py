@@ -110,8 +110,15 @@ def test_pairwise_maps_cover_every_ordered_pair_once(train_operators, shape_sett
     shapes = [_tensors(o, shape_settings) for o in train_operators[:3]]
     features = [s.features[:, :16] for s in shapes]
     maps = pairwise_maps(
-        features, shapes, n_basis=12, n_complex_basis=10, lam=100.0, gamma=0.5,
-        alpha=5.0, n_samples=200, rng=np.random.default_rng(0),
+        features,
+        shapes,
+        n_basis=12,
+        n_complex_basis=10,
+        lam=100.0,
+        gamma=0.5,
+        alpha=5.0,
+        n_samples=200,
+        rng=np.random.default_rng(0),
     )
     pairs = [tuple(p) for p in maps.pairs.tolist()]
     assert sorted(pairs) == [(i, j) for i in range(3) for j in range(3) if i != j]
