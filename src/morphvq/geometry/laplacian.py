@@ -10,14 +10,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .mesh_check import face_areas
+
 __all__ = ["cotan_laplacian", "lumped_mass", "face_areas", "laplacian_and_mass"]
-
-
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area of every triangle, (n_faces,) float64."""
-    edge_1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
-    edge_2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(edge_1, edge_2), axis=1)
 
 
 def lumped_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

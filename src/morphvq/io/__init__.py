@@ -40,8 +40,12 @@ from .specimens import (
     pair_specimens,
     specimen_id,
 )
+from .volumes import LabelVolume, override_frame, read_label_volume
 
 __all__ = [
+    "LabelVolume",
+    "override_frame",
+    "read_label_volume",
     "LANDMARK_EXTENSIONS",
     "MARKUPS_SCHEMA_URL",
     "SUPPORTED_MESH_EXTENSIONS",

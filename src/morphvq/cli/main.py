@@ -1,0 +1,160 @@
+"""The ``morphvq`` command line: thin argument parsing over :mod:`morphvq.workflow`.
+
+Errors the package raises on purpose (bad files, bad options) print one line and exit 2;
+anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from .. import __version__
+from ..errors import MorphvqError
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="morphvq",
+        description="Automatic anatomical landmarks on 3D meshes by unsupervised deep functional maps.",
+    )
+    parser.add_argument("--version", action="version", version=f"morphvq {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("prepare", help="check, repair, decimate meshes and precompute operators")
+    p.add_argument("mesh_dir", type=Path)
+    p.add_argument("--work", type=Path, required=True, help="work directory to create or resume")
+    p.add_argument("--vertices", type=int, default=None, help="decimate to this many vertices")
+    p.add_argument("--id-pattern", default=None, help="regex whose first group is the specimen id")
+    p.add_argument(
+        "--repair-manifold", action="store_true", help="full repair with pymeshfix (extra)"
+    )
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--config", type=Path, default=None, help="YAML with ShapeSettings fields")
+
+    p = sub.add_parser("train", help="unsupervised training of the feature network")
+    p.add_argument("work_dir", type=Path)
+    p.add_argument("--model", type=Path, required=True, help="where to write the model (.pt)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--resume", action="store_true", help="continue from --model's checkpoint")
+    p.add_argument("--config", type=Path, default=None, help="YAML with TrainConfig fields")
+    p.add_argument("--specimens", nargs="*", default=None, help="train on these ids only")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None)
+
+    p = sub.add_parser("landmark", help="place landmarks on every specimen from templates")
+    p.add_argument("work_dir", type=Path)
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", type=Path, help="trained model (.pt)")
+    source.add_argument("--descriptors", choices=("wks",), help="untrained baseline descriptors")
+    p.add_argument(
+        "--templates", type=Path, required=True, help="folder of template landmark files"
+    )
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--targets", nargs="*", default=None, help="ids to landmark (default: all)")
+    p.add_argument("--id-pattern", default=None)
+    p.add_argument("--config", type=Path, default=None, help="YAML with LandmarkConfig fields")
+    p.add_argument("--transfer", choices=("vertex", "barycentric", "local_rigid"), default=None)
+    p.add_argument(
+        "--combine",
+        choices=("median", "geometric_median", "trimmed_mean", "weighted_median"),
+        default=None,
+    )
+    p.add_argument("--n-templates", type=int, default=None)
+
+    p = sub.add_parser("correspond", help="export dense point-to-point maps between specimens")
+    p.add_argument("work_dir", type=Path)
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", type=Path)
+    source.add_argument("--descriptors", choices=("wks",))
+    p.add_argument("--reference", required=True, help="specimen id every map points into")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--targets", nargs="*", default=None)
+
+    p = sub.add_parser("evaluate", help="compare landmarks with ground truth; write a report")
+    p.add_argument("out_dir", type=Path, help="folder of predicted landmark files")
+    p.add_argument("--truth", type=Path, required=True)
+    p.add_argument("--compare", type=Path, default=None, help="another method's landmark folder")
+    p.add_argument("--compare-name", default="MALPACA")
+    p.add_argument("--report", type=Path, required=True)
+    p.add_argument("--work", type=Path, default=None, help="work dir, for pictures on the meshes")
+
+    p = sub.add_parser("run", help="prepare, train, landmark and evaluate in one go")
+    p.add_argument("mesh_dir", type=Path)
+    p.add_argument("--templates", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--truth", type=Path, default=None, help="ground truth for the report")
+    p.add_argument("--compare", type=Path, default=None)
+    p.add_argument("--vertices", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--descriptors", choices=("wks", "learned"), default="learned")
+
+    p = sub.add_parser("demo", help="the whole pipeline on generated synthetic specimens")
+    p.add_argument("--out", type=Path, default=Path("morphvq-demo"))
+    p.add_argument("--specimens", type=int, default=12)
+    p.add_argument("--vertices", type=int, default=2000)
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+
+    p = sub.add_parser("mesh-from-labels", help="surface mesh (mm, LPS) from a CT label volume")
+    p.add_argument("volume", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="mesh file to write (.ply, .obj ...)")
+    p.add_argument("--label", type=int, default=None, help="label value (default: any non-zero)")
+    p.add_argument("--vertices", type=int, default=12000)
+    p.add_argument(
+        "--spacing", type=float, nargs=3, default=None, help="override voxel spacing (mm)"
+    )
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=None,
+        help="multiply header coordinates (origin included) by this, e.g. 0.036 for the mandibles",
+    )
+    p.add_argument("--origin", type=float, nargs=3, default=None, help="override origin (LPS mm)")
+    p.add_argument(
+        "--direction",
+        type=float,
+        nargs=9,
+        default=None,
+        help="override direction matrix (row-major)",
+    )
+    p.add_argument("--smoothing", type=int, default=10, help="Taubin smoothing iterations")
+    return parser
+
+
+def _configure_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else logging.DEBUG if verbose > 1 else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if verbose < 2:
+        for noisy in ("trimesh", "matplotlib", "PIL"):
+            logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _configure_logging(args.verbose, args.quiet)
+    from . import commands
+
+    handler = getattr(commands, "cmd_" + args.command.replace("-", "_"))
+    try:
+        return int(handler(args) or 0)
+    except MorphvqError as exc:
+        print(f"morphvq {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"morphvq {args.command}: interrupted; re-run the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
