@@ -1,0 +1,441 @@
+"""Landmark a target from landmarked templates: one functional map per (template, target) pair.
+
+Per pair: regularised functional map from descriptor coefficients (``n_basis``), ZoomOut on
+vertex samples up to ``zoomout_to``, then the point map evaluated only at the template vertices
+the landmark transfer needs (landmark neighbourhoods), landmarks transferred and the template
+estimates combined robustly with a spread per landmark. Everything per template (coefficients,
+samples, landmark neighbourhoods) is computed once in ``fit``.
+
+Speed: BLAS threading on tiny matrices is slow on a shared machine; ``leave_one_out(n_jobs=2)``
+runs one single-threaded process per core, which is the fast way to landmark many targets.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import NotFittedError
+from .combine import (
+    _check_method,
+    combine_estimates,
+    estimate_outliers,
+    flag_outliers,
+    suspicious_template_landmarks,
+)
+from .fmap_solvers import descriptor_coefficients, solve_regularized_fmaps
+from .pointmaps import fmap_to_p2p, nearest_neighbors
+from .quality import orthogonality_error, quality_weights
+from .surface import MeshSurface
+from .transfer import TemplateLandmarks, check_transfer, transfer_landmarks
+from .zoomout import SampledBasis, sample_vertices, zoomout_sampled, zoomout_schedule
+
+__all__ = ["LandmarkTransfer", "LandmarkPrediction", "LeaveOneOutResult"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LandmarkPrediction:
+    """Landmarks of one target with their uncertainty and the per-template evidence.
+
+    Attributes
+    ----------
+    points_mm : (L, 3) float64, on the target surface, target frame
+    spread_mm : (L,) float64, median distance of the template estimates to ``points_mm``
+    estimates : (T, L, 3) float64, one row per template used (NaN for excluded templates)
+    template_names : tuple of str, the T templates
+    map_error : (T,) float64, orthogonality error of each final map (NaN if excluded)
+    template_flags : (T, L) bool, estimates far from the consensus
+    """
+
+    points_mm: np.ndarray
+    spread_mm: np.ndarray
+    estimates: np.ndarray
+    template_names: tuple[str, ...]
+    map_error: np.ndarray
+    template_flags: np.ndarray
+
+
+@dataclass(frozen=True)
+class LeaveOneOutResult:
+    """Every template landmarked from all the others.
+
+    Attributes
+    ----------
+    points_mm : (S, L, 3) float64
+    spread_mm : (S, L) float64
+    estimates : (S, S, L, 3) float64, [target, template]; NaN on the diagonal
+    template_flags : (S, S, L) bool, [target, template, landmark]
+    landmark_flags : (S, L) bool, abnormal spread of that landmark on that specimen
+    specimen_flags : (S,) bool, abnormal spreads overall
+    suspicious : (S, L) bool, template landmarks that are outliers for most targets
+    map_error : (S, S) float64, [target, template] orthogonality error; NaN on the diagonal
+    names : tuple of str
+    """
+
+    points_mm: np.ndarray
+    spread_mm: np.ndarray
+    estimates: np.ndarray
+    template_flags: np.ndarray
+    landmark_flags: np.ndarray
+    specimen_flags: np.ndarray
+    suspicious: np.ndarray
+    map_error: np.ndarray
+    names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _Side:
+    """What a shape contributes to any pair, as template or as target."""
+
+    coefs: np.ndarray  # (n_basis, d)
+    evals: np.ndarray  # (n_basis,)
+    evecs: np.ndarray  # (n, zoomout_to) float32
+    sqnorm: np.ndarray  # (n,) squared row norms of evecs
+    samples: SampledBasis
+    vertices_mm: np.ndarray
+    surface: MeshSurface
+
+
+class LandmarkTransfer:
+    """Place landmarks on targets from landmarked templates through functional maps.
+
+    Parameters
+    ----------
+    n_basis : int
+        Eigenfunctions of the initial regularised map.
+    fmap_lambda, resolvent_gamma : float
+        Regulariser weight and resolvent exponent.
+    zoomout_to : int
+        Final basis size of ZoomOut (``<= n_basis`` disables it).
+    zoomout_step : int
+    zoomout_samples : int
+        Vertices sampled on each shape for ZoomOut (0: all).
+    transfer : {"vertex", "barycentric", "local_rigid"}
+    local_radius_mm : float
+    max_neighbors : int
+        Neighbourhood vertices per landmark used by the local rigid fit.
+    combine : {"median", "geometric_median", "trimmed_mean", "weighted_median"}
+    n_templates : int
+        0 uses every template; otherwise the ones with the least distorted maps.
+    outlier_z : float
+    outlier_min_mm : float
+        Template estimates closer than this to the consensus are never flagged.
+    random_state : int
+    """
+
+    def __init__(
+        self,
+        n_basis: int = 35,
+        fmap_lambda: float = 100.0,
+        resolvent_gamma: float = 0.5,
+        zoomout_to: int = 100,
+        zoomout_step: int = 5,
+        zoomout_samples: int = 1000,
+        transfer: str = "local_rigid",
+        local_radius_mm: float = 1.5,
+        max_neighbors: int = 32,
+        combine: str = "median",
+        n_templates: int = 0,
+        outlier_z: float = 3.5,
+        outlier_min_mm: float = 0.5,
+        random_state: int = 0,
+    ) -> None:
+        self.n_basis = n_basis
+        self.fmap_lambda = fmap_lambda
+        self.resolvent_gamma = resolvent_gamma
+        self.zoomout_to = zoomout_to
+        self.zoomout_step = zoomout_step
+        self.zoomout_samples = zoomout_samples
+        self.transfer = transfer
+        self.local_radius_mm = local_radius_mm
+        self.max_neighbors = max_neighbors
+        self.combine = combine
+        self.n_templates = n_templates
+        self.outlier_z = outlier_z
+        self.outlier_min_mm = outlier_min_mm
+        self.random_state = random_state
+
+    @classmethod
+    def from_config(cls, config) -> LandmarkTransfer:
+        """Build from a :class:`morphvq.config.LandmarkConfig`."""
+        return cls(
+            n_basis=config.n_fmap_basis,
+            fmap_lambda=config.fmap_lambda,
+            zoomout_to=config.zoomout_to,
+            zoomout_step=config.zoomout_step,
+            zoomout_samples=config.zoomout_samples,
+            transfer=config.transfer,
+            local_radius_mm=config.local_radius_mm,
+            combine=config.combine,
+            n_templates=config.n_templates,
+            outlier_z=config.outlier_z,
+            random_state=config.random_state,
+        )
+
+    # ------------------------------------------------------------------ fitting
+    def _k_final(self) -> int:
+        return max(int(self.n_basis), int(self.zoomout_to))
+
+    def _sizes(self) -> list[int]:
+        return zoomout_schedule(int(self.n_basis), self._k_final(), int(self.zoomout_step))
+
+    def _side(self, operators, vertices_mm, faces, descriptors, seed: int) -> _Side:
+        k_final = self._k_final()
+        if operators.evecs.shape[1] < k_final:
+            raise ValueError(
+                f"operators have {operators.evecs.shape[1]} eigenpairs; need {k_final} "
+                "(raise ShapeSettings.n_basis or lower zoomout_to)"
+            )
+        if descriptors is None:
+            from ..geometry.descriptors import wks
+
+            descriptors = wks(operators.evals, operators.evecs)
+        descriptors = np.asarray(descriptors)
+        if descriptors.shape[0] != operators.n_vertices:
+            raise ValueError(
+                f"descriptors have {descriptors.shape[0]} rows for {operators.n_vertices} vertices"
+            )
+        evecs = np.ascontiguousarray(operators.evecs[:, :k_final], dtype=np.float32)
+        samples = sample_vertices(len(evecs), int(self.zoomout_samples), seed)
+        return _Side(
+            coefs=descriptor_coefficients(evecs, operators.mass, descriptors, int(self.n_basis)),
+            evals=np.asarray(operators.evals[: int(self.n_basis)], dtype=np.float64),
+            evecs=evecs,
+            sqnorm=np.einsum("nk,nk->n", evecs, evecs),
+            samples=SampledBasis.build(evecs, samples, self._sizes()),
+            vertices_mm=np.asarray(vertices_mm, dtype=np.float64),
+            surface=MeshSurface(vertices_mm, faces),
+        )
+
+    def fit(
+        self,
+        template_operators: Sequence,
+        template_vertices_mm: Sequence[np.ndarray],
+        template_faces: Sequence[np.ndarray],
+        template_landmarks: Sequence,
+        template_descriptors: Sequence[np.ndarray] | None = None,
+    ) -> LandmarkTransfer:
+        """Precompute everything per template.
+
+        Parameters
+        ----------
+        template_operators : sequence of ShapeOperators
+        template_vertices_mm : sequence of (n_i, 3) float, each mesh's own frame
+        template_faces : sequence of (f_i, 3) int
+        template_landmarks : sequence of LandmarkSet (same landmark count), same frame
+        template_descriptors : sequence of (n_i, d) float, optional
+            Learned per-vertex features; ``None`` uses WKS (the untrained pipeline).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        ValueError
+            For mismatched lengths, landmark counts or an invalid option.
+        """
+        check_transfer(self.transfer)
+        _check_method(self.combine)
+        n = len(template_operators)
+        lengths = {len(template_vertices_mm), len(template_faces), len(template_landmarks), n}
+        if template_descriptors is not None:
+            lengths.add(len(template_descriptors))
+        if len(lengths) != 1 or n < 1:
+            raise ValueError(f"need one mesh, landmark set and descriptor per template ({lengths})")
+        counts = {len(lm) for lm in template_landmarks}
+        if len(counts) != 1:
+            raise ValueError(f"templates have different landmark counts: {sorted(counts)}")
+        descriptors = template_descriptors or [None] * n
+        self.sides_ = [
+            self._side(ops, v, f, d, int(self.random_state) + i)
+            for i, (ops, v, f, d) in enumerate(
+                zip(
+                    template_operators,
+                    template_vertices_mm,
+                    template_faces,
+                    descriptors,
+                    strict=True,
+                )
+            )
+        ]
+        self.templates_ = [
+            TemplateLandmarks.build(
+                v, f, lm.points, self.local_radius_mm, self.max_neighbors, self.random_state
+            )
+            for v, f, lm in zip(
+                template_vertices_mm, template_faces, template_landmarks, strict=True
+            )
+        ]
+        self.template_names_ = tuple(
+            lm.name or f"template_{i}" for i, lm in enumerate(template_landmarks)
+        )
+        self.labels_ = tuple(template_landmarks[0].labels)
+        self.n_landmarks_ = counts.pop()
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "sides_"):
+            raise NotFittedError("LandmarkTransfer is not fitted yet: call fit(templates...) first")
+
+    # --------------------------------------------------------------- inference
+    def _pair_fmaps(self, target: _Side, templates: np.ndarray) -> list[np.ndarray]:
+        coefs = np.stack([self.sides_[i].coefs for i in templates])
+        evals = np.stack([self.sides_[i].evals for i in templates])
+        initial = solve_regularized_fmaps(
+            coefs, target.coefs, evals, target.evals, self.fmap_lambda, self.resolvent_gamma
+        )
+        sizes = self._sizes()
+        return [
+            zoomout_sampled(fmap, self.sides_[i].samples, target.samples, sizes)
+            for i, fmap in zip(templates, initial, strict=True)
+        ]
+
+    def _predict_side(self, target: _Side, exclude) -> LandmarkPrediction:
+        n_all = len(self.sides_)
+        excluded = set() if exclude is None else {int(e) for e in np.atleast_1d(exclude)}
+        used = np.array([i for i in range(n_all) if i not in excluded], dtype=np.int64)
+        if used.size == 0:
+            raise ValueError("every template is excluded")
+        estimates = np.full((n_all, self.n_landmarks_, 3), np.nan)
+        map_error = np.full(n_all, np.nan)
+        for i, fmap in zip(used, self._pair_fmaps(target, used), strict=True):
+            template = self.templates_[i]
+            k2, k1 = fmap.shape
+            rows = self.sides_[i].evecs[template.query_vertices, :k1] @ fmap.T
+            image = nearest_neighbors(
+                rows, target.evecs[:, :k2], target.sqnorm if k2 == target.evecs.shape[1] else None
+            )
+            estimates[i] = transfer_landmarks(template, target.vertices_mm[image], self.transfer)
+            map_error[i] = orthogonality_error(fmap)
+        if self.transfer != "vertex":
+            flat = estimates[used].reshape(-1, 3)
+            estimates[used] = target.surface.project(flat)[0].reshape(len(used), -1, 3)
+        if 0 < int(self.n_templates) < used.size:
+            worst = used[np.argsort(map_error[used])[int(self.n_templates) :]]
+            estimates[worst] = np.nan
+        weights = np.nan_to_num(quality_weights(np.nan_to_num(map_error, nan=np.inf)), nan=0.0)
+        points, spread = combine_estimates(estimates, self.combine, weights)
+        points = target.surface.project(points)[0]
+        flags, _ = estimate_outliers(estimates, points, self.outlier_z, self.outlier_min_mm)
+        return LandmarkPrediction(
+            points_mm=points,
+            spread_mm=spread,
+            estimates=estimates,
+            template_names=self.template_names_,
+            map_error=map_error,
+            template_flags=flags,
+        )
+
+    def predict(
+        self,
+        target_operators,
+        target_vertices_mm: np.ndarray,
+        target_faces: np.ndarray,
+        target_descriptors: np.ndarray | None = None,
+        exclude=None,
+        return_details: bool = False,
+    ):
+        """Landmarks of one target.
+
+        Parameters
+        ----------
+        target_operators : ShapeOperators
+        target_vertices_mm : (n, 3) float, the target mesh's own frame
+        target_faces : (f, 3) int
+        target_descriptors : (n, d) float, optional (``None``: WKS, as in ``fit``)
+        exclude : int or sequence of int, optional
+            Templates to leave out (the target itself, for leave-one-out).
+        return_details : bool
+            Return the whole :class:`LandmarkPrediction` instead of ``(points_mm, spread_mm)``.
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
+        self._check_fitted()
+        side = self._side(
+            target_operators,
+            target_vertices_mm,
+            target_faces,
+            target_descriptors,
+            int(self.random_state) + 7919,
+        )
+        prediction = self._predict_side(side, exclude)
+        return prediction if return_details else (prediction.points_mm, prediction.spread_mm)
+
+    def dense_maps(
+        self, template_index: int, target_operators, target_descriptors=None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Refined ``fmap_12`` (template -> target) and the dense ``p2p_21`` (target -> template).
+
+        Returns
+        -------
+        fmap_12 : (k, k) float32
+        p2p_21 : (n_target,) int64, a template vertex for every target vertex
+        """
+        self._check_fitted()
+        target = self._side(
+            target_operators,
+            target_operators.vertices_normalized,
+            target_operators.faces,
+            target_descriptors,
+            int(self.random_state),
+        )
+        fmap = self._pair_fmaps(target, np.array([template_index]))[0]
+        return fmap, fmap_to_p2p(fmap, self.sides_[template_index].evecs, target.evecs)
+
+    def leave_one_out(self, n_jobs: int = 1) -> LeaveOneOutResult:
+        """Landmark every template from all the others, flag abnormal spreads and templates.
+
+        ``n_jobs > 1`` splits the targets over that many single-threaded worker processes.
+        """
+        self._check_fitted()
+        n = len(self.sides_)
+        if n < 2:
+            raise ValueError("leave-one-out needs at least two templates")
+        if n_jobs == 1:
+            predictions = [self._predict_side(self.sides_[t], t) for t in range(n)]
+        else:
+            chunks = [c for c in np.array_split(np.arange(n), n_jobs) if len(c)]
+            saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
+            os.environ.update({k: "1" for k in _THREAD_VARIABLES})
+            try:
+                with ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn")) as pool:
+                    parts = pool.map(_leave_out_chunk, [self] * len(chunks), chunks)
+                    predictions = [p for part in parts for p in part]
+            finally:
+                for key, value in saved.items():
+                    os.environ.pop(key, None) if value is None else os.environ.__setitem__(
+                        key, value
+                    )
+        spread = np.stack([p.spread_mm for p in predictions])
+        template_flags = np.stack([p.template_flags for p in predictions])
+        outliers = flag_outliers(spread, self.outlier_z)
+        return LeaveOneOutResult(
+            points_mm=np.stack([p.points_mm for p in predictions]),
+            spread_mm=spread,
+            estimates=np.stack([p.estimates for p in predictions]),
+            template_flags=template_flags,
+            landmark_flags=outliers.landmark,
+            specimen_flags=outliers.specimen,
+            suspicious=suspicious_template_landmarks(template_flags),
+            map_error=np.stack([p.map_error for p in predictions]),
+            names=self.template_names_,
+        )
+
+
+_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _leave_out_chunk(estimator: LandmarkTransfer, targets: np.ndarray) -> list[LandmarkPrediction]:
+    return [estimator._predict_side(estimator.sides_[t], int(t)) for t in targets]

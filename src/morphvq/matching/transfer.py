@@ -1,0 +1,231 @@
+"""Move landmarks from a template to a target through a vertex correspondence.
+
+Everything happens in each mesh's own frame (mm) and is vectorised across landmarks (and across
+templates, through leading axes). Strategies:
+
+- ``"vertex"``: snap the landmark to its nearest template vertex and take that vertex's image;
+- ``"barycentric"``: the landmark's barycentric weights on its template triangle applied to the
+  images of the triangle's corners, projected onto the target surface;
+- ``"local_rigid"``: a weighted rigid (Kabsch) fit from the template vertices within
+  ``radius_mm`` of the landmark to their images, applied to the exact landmark point and
+  projected onto the target surface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .surface import MeshSurface, SurfacePoint
+
+__all__ = [
+    "TRANSFERS",
+    "TemplateLandmarks",
+    "weighted_rigid_fit",
+    "apply_rigid",
+    "transfer_landmarks",
+]
+
+TRANSFERS = ("vertex", "barycentric", "local_rigid")
+
+
+def check_transfer(transfer: str) -> None:
+    if transfer not in TRANSFERS:
+        raise ValueError(f"transfer={transfer!r} is not one of {', '.join(map(repr, TRANSFERS))}")
+
+
+@dataclass(frozen=True)
+class TemplateLandmarks:
+    """Per-template landmark geometry, computed once and reused for every target.
+
+    Attributes
+    ----------
+    landmarks_mm : (L, 3) float64
+        The exact landmark points.
+    nearest_vertex : (L,) int64
+    surface : SurfacePoint
+        The landmarks projected on the template surface (triangle + barycentric weights).
+    corner_vertices : (L, 3) int64
+        Template vertices at the corners of each landmark's triangle.
+    neighborhood : (L, m) int64
+        Template vertices within ``radius_mm`` of each landmark (at most ``m``, padded with the
+        nearest vertex).
+    neighborhood_weights : (L, m) float64
+        Fit weights, 0 on padding.
+    neighborhood_mm : (L, m, 3) float64
+        Template positions of the neighbourhood vertices.
+    query_vertices : (q,) int64
+        Every template vertex the strategies need mapped (sorted, unique).
+    """
+
+    landmarks_mm: np.ndarray
+    nearest_vertex: np.ndarray
+    surface: SurfacePoint
+    corner_vertices: np.ndarray
+    neighborhood: np.ndarray
+    neighborhood_weights: np.ndarray
+    neighborhood_mm: np.ndarray
+    query_vertices: np.ndarray
+
+    @classmethod
+    def build(
+        cls,
+        vertices_mm: np.ndarray,
+        faces: np.ndarray,
+        landmarks_mm: np.ndarray,
+        radius_mm: float = 1.5,
+        max_neighbors: int = 48,
+        random_state: int = 0,
+    ) -> TemplateLandmarks:
+        """Locate landmarks on the template and gather their neighbourhoods.
+
+        Parameters
+        ----------
+        vertices_mm : (n, 3) float
+        faces : (f, 3) int
+        landmarks_mm : (L, 3) float
+        radius_mm : float
+            Neighbourhood radius of the local rigid fit.
+        max_neighbors : int
+            Neighbourhoods larger than this are subsampled (seeded by ``random_state``); the
+            nearest vertex is always kept.
+        random_state : int
+        """
+        vertices_mm = np.asarray(vertices_mm, dtype=np.float64)
+        landmarks_mm = np.asarray(landmarks_mm, dtype=np.float64).reshape(-1, 3)
+        tree = cKDTree(vertices_mm)
+        _, nearest = tree.query(landmarks_mm)
+        _, surface, _ = MeshSurface(vertices_mm, faces).project(landmarks_mm)
+        rng = np.random.default_rng(random_state)
+        width = max(1, int(max_neighbors))
+        neighborhood = np.repeat(np.asarray(nearest, dtype=np.int64)[:, None], width, axis=1)
+        weights = np.zeros((len(landmarks_mm), width))
+        for row, ball in enumerate(tree.query_ball_point(landmarks_mm, r=radius_mm)):
+            others = np.setdiff1d(np.asarray(ball, dtype=np.int64), [nearest[row]])
+            if len(others) > width - 1:
+                others = np.sort(rng.choice(others, size=width - 1, replace=False))
+            chosen = np.concatenate([[nearest[row]], others])
+            neighborhood[row, : len(chosen)] = chosen
+            weights[row, : len(chosen)] = 1.0
+        corners = surface.corners(faces)
+        query = np.unique(np.concatenate([nearest, corners.ravel(), neighborhood.ravel()]))
+        return cls(
+            landmarks_mm=landmarks_mm,
+            nearest_vertex=np.asarray(nearest, dtype=np.int64),
+            surface=surface,
+            corner_vertices=corners.astype(np.int64),
+            neighborhood=neighborhood,
+            neighborhood_weights=weights,
+            neighborhood_mm=vertices_mm[neighborhood],
+            query_vertices=query.astype(np.int64),
+        )
+
+    def local_index(self, vertex_indices: np.ndarray) -> np.ndarray:
+        """Positions of template vertex indices inside ``query_vertices``."""
+        return np.searchsorted(self.query_vertices, vertex_indices)
+
+
+def weighted_rigid_fit(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rotation and translation taking ``source`` onto ``target`` (Kabsch).
+
+    Parameters
+    ----------
+    source, target : (..., m, 3) float
+    weights : (..., m) float, optional
+        Non-negative; each fit needs some positive weight.
+
+    Returns
+    -------
+    rotation : (..., 3, 3) float64, proper (determinant +1)
+    translation : (..., 3) float64
+        ``target ~ source @ rotation.T + translation``.
+    """
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if weights is None:
+        weights = np.ones(source.shape[:-1])
+    weights = np.asarray(weights, dtype=np.float64)
+    total = np.maximum(weights.sum(-1, keepdims=True), 1e-300)
+    normalized = weights / total
+    source_mean = np.einsum("...m,...md->...d", normalized, source)
+    target_mean = np.einsum("...m,...md->...d", normalized, target)
+    cross = np.einsum(
+        "...m,...mi,...mj->...ij",
+        normalized,
+        source - source_mean[..., None, :],
+        target - target_mean[..., None, :],
+    )
+    u, _, vt = np.linalg.svd(cross)
+    sign = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
+    sign = np.where(sign == 0, 1.0, sign)
+    correction = np.ones(cross.shape[:-2] + (3,))
+    correction[..., 2] = sign
+    rotation = np.swapaxes(vt, -1, -2) @ (correction[..., :, None] * np.swapaxes(u, -1, -2))
+    translation = target_mean - np.einsum("...ij,...j->...i", rotation, source_mean)
+    return rotation, translation
+
+
+def apply_rigid(rotation: np.ndarray, translation: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``rotation @ point + translation`` for each (..., 3) point."""
+    return np.einsum("...ij,...j->...i", rotation, points) + translation
+
+
+def transfer_landmarks(
+    template: TemplateLandmarks,
+    mapped_mm: np.ndarray,
+    transfer: str = "local_rigid",
+    target_surface: MeshSurface | None = None,
+    robust_iterations: int = 1,
+) -> np.ndarray:
+    """Landmarks of one template placed on a target, given where its query vertices map.
+
+    Parameters
+    ----------
+    template : TemplateLandmarks
+    mapped_mm : (..., q, 3) float
+        Target positions (mm) of ``template.query_vertices`` under the correspondence; leading
+        axes (e.g. several targets) are carried through.
+    transfer : {"vertex", "barycentric", "local_rigid"}
+    target_surface : MeshSurface, optional
+        When given (and no leading axes), results are projected onto it; ``"vertex"`` results
+        already lie on vertices.
+    robust_iterations : int
+        Local rigid only: refits that down-weight correspondences whose residual exceeds three
+        times the median residual of their neighbourhood.
+
+    Returns
+    -------
+    (..., L, 3) float64
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``transfer``.
+    """
+    check_transfer(transfer)
+    mapped_mm = np.asarray(mapped_mm, dtype=np.float64)
+    if transfer == "vertex":
+        return mapped_mm[..., template.local_index(template.nearest_vertex), :]
+    if transfer == "barycentric":
+        corners = mapped_mm[..., template.local_index(template.corner_vertices), :]
+        points = np.einsum("lk,...lkd->...ld", template.surface.barycentric, corners)
+    else:
+        images = mapped_mm[..., template.local_index(template.neighborhood), :]  # (..., L, m, 3)
+        source = np.broadcast_to(template.neighborhood_mm, images.shape)
+        weights = np.broadcast_to(template.neighborhood_weights, images.shape[:-1]).copy()
+        rotation, translation = weighted_rigid_fit(source, images, weights)
+        for _ in range(max(0, int(robust_iterations))):
+            predicted = apply_rigid(rotation[..., None, :, :], translation[..., None, :], source)
+            residual = np.linalg.norm(predicted - images, axis=-1)
+            masked = np.where(weights > 0, residual, np.nan)
+            typical = np.nanmedian(masked, axis=-1, keepdims=True)
+            weights = np.where(residual <= 3.0 * typical + 1e-9, weights, 0.0)
+            rotation, translation = weighted_rigid_fit(source, images, weights)
+        points = apply_rigid(rotation, translation, template.landmarks_mm)
+    if target_surface is not None and points.ndim == 2:
+        points = target_surface.project(points)[0]
+    return points

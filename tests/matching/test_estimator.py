@@ -1,0 +1,101 @@
+import logging
+
+import numpy as np
+import pytest
+
+from morphvq.config import LandmarkConfig, ShapeSettings
+from morphvq.errors import NotFittedError
+from morphvq.geometry.precompute import compute_operators
+from morphvq.geometry.synthetic import make_specimens
+from morphvq.matching.estimator import LandmarkPrediction, LandmarkTransfer
+
+logger = logging.getLogger(__name__)
+
+N_SPECIMENS = 6
+# Mean euclidean leave-one-out error allowed on the synthetic specimens (about 12 mm long,
+# 2,000 vertices, mean edge ~0.2 mm), untrained pipeline (WKS descriptors); measured at
+# writing: 0.125 mm (local_rigid) and 0.176 mm (vertex).
+TOLERANCE_MM = 0.3
+
+
+@pytest.fixture(scope="module")
+def specimens():
+    items = make_specimens(N_SPECIMENS, n_vertices=2000, random_state=0)
+    settings = ShapeSettings(n_basis=60, n_complex_basis=4)
+    operators = [compute_operators(s.vertices, s.faces, settings) for s in items]
+    return items, operators
+
+
+def _estimator(**changes):
+    options = dict(n_basis=20, zoomout_to=50, zoomout_samples=600, local_radius_mm=1.0)
+    options.update(changes)
+    return LandmarkTransfer(**options)
+
+
+def _fit(estimator, specimens, landmarks=None):
+    items, operators = specimens
+    return estimator.fit(
+        operators,
+        [s.vertices for s in items],
+        [s.faces for s in items],
+        landmarks or [s.landmarks for s in items],
+    )
+
+
+def test_predict_before_fit_raises(specimens):
+    items, operators = specimens
+    with pytest.raises(NotFittedError, match="fit"):
+        _estimator().predict(operators[0], items[0].vertices, items[0].faces)
+
+
+def test_init_stores_hyperparameters_only():
+    estimator = LandmarkTransfer(transfer="nearest")  # validated in fit, not __init__
+    assert estimator.transfer == "nearest" and not hasattr(estimator, "sides_")
+    config = LandmarkTransfer.from_config(LandmarkConfig(zoomout_to=60))
+    assert config.zoomout_to == 60 and config.transfer == "local_rigid"
+
+
+def test_bad_option_is_rejected_in_fit(specimens):
+    with pytest.raises(ValueError, match="'vertex', 'barycentric', 'local_rigid'"):
+        _fit(_estimator(transfer="nearest"), specimens)
+
+
+def test_leave_one_out_lands_near_truth(specimens):
+    items, _ = specimens
+    truth = np.stack([s.landmarks.points for s in items])
+    errors = {}
+    for transfer in ("vertex", "local_rigid"):
+        result = _fit(_estimator(transfer=transfer), specimens).leave_one_out()
+        assert result.points_mm.shape == truth.shape
+        assert np.all(np.isnan(result.estimates[np.arange(N_SPECIMENS), np.arange(N_SPECIMENS)]))
+        errors[transfer] = float(np.linalg.norm(result.points_mm - truth, axis=2).mean())
+    logger.info("synthetic leave-one-out mean error (mm): %s", errors)
+    assert errors["local_rigid"] < TOLERANCE_MM, errors
+    assert errors["vertex"] < 1.5 * TOLERANCE_MM, errors
+
+
+def test_predict_details_and_exclude(specimens):
+    items, operators = specimens
+    estimator = _fit(_estimator(), specimens)
+    prediction = estimator.predict(
+        operators[2], items[2].vertices, items[2].faces, exclude=2, return_details=True
+    )
+    assert isinstance(prediction, LandmarkPrediction)
+    assert np.all(np.isnan(prediction.estimates[2])) and np.isnan(prediction.map_error[2])
+    assert prediction.spread_mm.shape == (13,) and np.all(prediction.spread_mm >= 0)
+    points, spread = estimator.predict(operators[2], items[2].vertices, items[2].faces, exclude=2)
+    assert np.allclose(points, prediction.points_mm) and np.allclose(spread, prediction.spread_mm)
+
+
+def test_planted_wrong_template_landmark_is_flagged(specimens):
+    items, _ = specimens
+    landmarks = [s.landmarks for s in items]
+    wrong = landmarks[1].points.copy()
+    wrong[4] = landmarks[1].points[0]  # landmark 5 of specimen 1 placed on landmark 1
+    landmarks[1] = landmarks[1].with_points(wrong)
+    result = _fit(_estimator(), specimens, landmarks).leave_one_out()
+    assert np.argwhere(result.suspicious).tolist() == [[1, 4]]
+    assert result.names[1] == items[1].name
+    # on most targets the planted template estimate is the flagged one
+    others = [t for t in range(N_SPECIMENS) if t != 1]
+    assert result.template_flags[others, 1, 4].mean() >= 0.5

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from morphvq.matching.surface import MeshSurface, closest_point_on_triangles
+from morphvq.matching.transfer import (
+    TemplateLandmarks,
+    apply_rigid,
+    transfer_landmarks,
+    weighted_rigid_fit,
+)
+
+from ._shapes import ellipsoid, rotation
+
+
+def test_closest_point_on_triangle_regions():
+    a, b, c = np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    points = np.array([[0.2, 0.2, 1.0], [-1, -1, 0], [2, -0.1, 0], [0.5, -1, 3], [1, 1, 0]])
+    weights = closest_point_on_triangles(points, a, b, c)
+    expected = np.array([[0.6, 0.2, 0.2], [1, 0, 0], [0, 1, 0], [0.5, 0.5, 0], [0, 0.5, 0.5]])
+    assert np.allclose(weights, expected)
+
+
+def test_closest_point_matches_dense_sampling():
+    rng = np.random.default_rng(1)
+    triangle = rng.normal(size=(3, 3))
+    points = rng.normal(size=(50, 3)) * 2
+    weights = closest_point_on_triangles(points, *triangle)
+    closest = weights @ triangle
+    grid = rng.dirichlet(np.ones(3), size=20000) @ triangle
+    brute = np.min(np.linalg.norm(points[:, None] - grid[None], axis=2), axis=1)
+    found = np.linalg.norm(points - closest, axis=1)
+    assert np.all(found <= brute + 1e-9)
+    assert np.allclose(found, brute, atol=0.05)
+
+
+def test_projection_onto_mesh():
+    vertices, faces = ellipsoid(3)
+    surface = MeshSurface(vertices, faces)
+    rng = np.random.default_rng(0)
+    on_surface = rng.dirichlet(np.ones(3), size=30)
+    chosen = rng.integers(len(faces), size=30)
+    points = np.einsum("mk,mkd->md", on_surface, vertices[faces[chosen]])
+    projected, surface_points, distance = surface.project(points)
+    assert np.allclose(projected, points, atol=1e-9)
+    assert np.allclose(distance, 0, atol=1e-9)
+    assert np.allclose(surface_points.positions(vertices, faces), points, atol=1e-9)
+    lifted = points * 1.05  # outside, roughly along the normal
+    _, _, distance = surface.project(lifted)
+    assert np.all(distance > 0) and np.all(
+        distance < np.linalg.norm(lifted - points, axis=1) + 1e-9
+    )
+
+
+def test_rigid_fit_recovers_motion():
+    rng = np.random.default_rng(2)
+    source = rng.normal(size=(4, 10, 3))
+    true_rotation = rotation(5)
+    target = source @ true_rotation.T + np.array([1.0, 2, 3])
+    fitted_rotation, translation = weighted_rigid_fit(source, target)
+    assert np.allclose(fitted_rotation, true_rotation)
+    assert np.allclose(apply_rigid(fitted_rotation, translation, source[:, 0]), target[:, 0])
+
+
+@pytest.mark.parametrize("strategy", ["barycentric", "local_rigid"])
+def test_transfer_is_exact_under_rigid_motion(strategy):
+    vertices, faces = ellipsoid(3)
+    rng = np.random.default_rng(3)
+    chosen = rng.integers(len(faces), size=6)
+    landmarks = np.einsum("mk,mkd->md", rng.dirichlet(np.ones(3), size=6), vertices[faces[chosen]])
+    motion, shift = rotation(7), np.array([10.0, -4.0, 2.0])
+    moved = vertices @ motion.T + shift
+    template = TemplateLandmarks.build(vertices, faces, landmarks, radius_mm=0.3, max_neighbors=16)
+    mapped = moved[template.query_vertices]  # the true correspondence (identity p2p)
+    result = transfer_landmarks(template, mapped, strategy, MeshSurface(moved, faces))
+    assert np.allclose(result, landmarks @ motion.T + shift, atol=1e-8)
+    snapped = transfer_landmarks(template, mapped, "vertex")
+    assert np.allclose(snapped, moved[template.nearest_vertex])
+
+
+def test_unknown_transfer_lists_choices():
+    vertices, faces = ellipsoid(1)
+    template = TemplateLandmarks.build(vertices, faces, vertices[:2])
+    with pytest.raises(ValueError, match="'vertex', 'barycentric', 'local_rigid'"):
+        transfer_landmarks(template, vertices[template.query_vertices], "nearest")
