@@ -13,7 +13,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_DIR = ROOT / "benchmarks" / "results"
 RESULTS_MD = ROOT / "benchmarks" / "RESULTS.md"
-DATA_DIR = Path(os.environ.get("MORPHVQ_MANDIBLE_DIR", ROOT.parent / "shared" / "data" / "mouse_mandible"))
+DATA_DIR = Path(
+    os.environ.get("MORPHVQ_MANDIBLE_DIR", ROOT.parent / "shared" / "data" / "mouse_mandible")
+)
 
 sys.path.insert(0, str(ROOT / "src"))
 
@@ -21,7 +23,9 @@ sys.path.insert(0, str(ROOT / "src"))
 def commit() -> str:
     """Current commit, with a '+dirty' mark when the tree has uncommitted changes."""
     try:
-        head = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True).strip()
+        head = subprocess.check_output(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True
+        ).strip()
         dirty = subprocess.call(["git", "diff", "--quiet", "HEAD", "--", "src"], cwd=ROOT) != 0
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):

@@ -15,7 +15,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import ROOT, commit, machine, peak_rss_mb, require_data, update_results_section, write_json
+from _common import (
+    ROOT,
+    commit,
+    machine,
+    peak_rss_mb,
+    require_data,
+    update_results_section,
+    write_json,
+)
 
 from morphvq.config import ShapeSettings, config_to_dict
 from morphvq.geometry.batch import precompute_operators
@@ -25,12 +33,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--cache", type=Path, default=ROOT / "benchmarks" / "cache" / "operators")
-    parser.add_argument("--keep", action="store_true", help="reuse an existing cache (no cold timing)")
+    parser.add_argument(
+        "--keep", action="store_true", help="reuse an existing cache (no cold timing)"
+    )
     args = parser.parse_args()
     data = require_data()
     import trimesh
 
-    paths = sorted((data / "train30").glob("*.ply")) + sorted((data / "test103" / "meshes").glob("*.ply"))
+    paths = sorted((data / "train30").glob("*.ply")) + sorted(
+        (data / "test103" / "meshes").glob("*.ply")
+    )
     if args.cache.exists() and not args.keep:
         shutil.rmtree(args.cache)
     started = time.perf_counter()
@@ -39,7 +51,9 @@ def main() -> None:
     for path in paths:
         t0 = time.perf_counter()
         mesh = trimesh.load(path, process=False, force="mesh")
-        meshes.append((path.stem, np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64)))
+        meshes.append(
+            (path.stem, np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64))
+        )
         read_seconds.append(time.perf_counter() - t0)
     settings = ShapeSettings()
     outcomes = precompute_operators(meshes, args.cache, settings, n_jobs=args.jobs)
@@ -68,18 +82,18 @@ def main() -> None:
         "precompute",
         f"""## Precompute (issue 2)
 
-`{result['command']}` at commit `{result['commit']}` on {result['machine']}.
+`{result["command"]}` at commit `{result["commit"]}` on {result["machine"]}.
 
 {len(paths)} real meshes (12,000 vertices each), default `ShapeSettings` (128 eigenpairs,
 256 WKS energies, 70 connection-Laplacian eigenpairs, float32 storage), {args.jobs} worker processes.
 
 | figure | value |
 | --- | --- |
-| seconds per mesh, median (read + all operators + cache write, in a worker) | {result['seconds_per_mesh_median']:.2f} |
-| seconds per mesh, max | {result['seconds_per_mesh_max']:.2f} |
-| wall time for all {len(paths)} meshes | {total:.0f} s ({result['throughput_seconds_per_mesh']:.2f} s per mesh) |
-| cache bytes per mesh | {result['cache_bytes_per_mesh'] / 1e6:.1f} MB |
-| peak RSS (largest process) | {result['peak_rss_mb']:.0f} MB |
+| seconds per mesh, median (read + all operators + cache write, in a worker) | {result["seconds_per_mesh_median"]:.2f} |
+| seconds per mesh, max | {result["seconds_per_mesh_max"]:.2f} |
+| wall time for all {len(paths)} meshes | {total:.0f} s ({result["throughput_seconds_per_mesh"]:.2f} s per mesh) |
+| cache bytes per mesh | {result["cache_bytes_per_mesh"] / 1e6:.1f} MB |
+| peak RSS (largest process) | {result["peak_rss_mb"]:.0f} MB |
 | failures | {len(failed)} |
 
 Target: <= 5 s per mesh everything included (the authors' code: 45-50 s and 56 MB per shape).

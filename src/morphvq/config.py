@@ -124,16 +124,20 @@ class TrainConfig:
 class LandmarkConfig:
     """How maps become landmarks on every target."""
 
-    n_fmap_basis: int = 50
+    n_fmap_basis: int = 35  # initial regularised map; ZoomOut then grows it
     fmap_lambda: float = 100.0
-    zoomout_to: int = 100  # 0 disables ZoomOut refinement
+    resolvent_gamma: float = 0.5
+    zoomout_to: int = 100  # <= n_fmap_basis disables ZoomOut refinement
     zoomout_step: int = 5
-    zoomout_samples: int = 2000
+    zoomout_samples: int = 1000  # vertices sampled per shape for ZoomOut (0: all)
     transfer: str = "local_rigid"  # "vertex", "barycentric" or "local_rigid"
     local_radius_mm: float = 1.5
+    max_neighbors: int = 32  # template vertices per landmark in the local rigid fit
     combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
     n_templates: int = 0  # 0 uses every template; otherwise keep the best-mapped ones
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
+    outlier_min_mm: float = 0.5  # template estimates closer than this are never flagged
+    n_jobs: int = 0  # worker processes for many targets (0: all cores)
     random_state: int = 0
 
     def __post_init__(self) -> None:

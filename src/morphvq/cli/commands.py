@@ -113,3 +113,150 @@ def _landmark_config(args: argparse.Namespace) -> LandmarkConfig:
     if overrides:
         config = config_from_dict(LandmarkConfig, {**config_to_dict(config), **overrides})
     return config
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from ..workflow.train import train_workdir, training_log_path
+
+    config = _train_config(args)
+    bar_state: dict = {}
+
+    def progress(update) -> None:
+        bar = bar_state.get("bar")
+        if bar is None:
+            from tqdm.auto import tqdm
+
+            bar = bar_state["bar"] = tqdm(
+                total=update.total_steps, desc="train", unit="step", file=sys.stderr
+            )
+            bar.update(update.step - 1)
+        bar.update(1)
+        bar.set_postfix(epoch=f"{update.epoch + 1}/{update.epochs}", loss=f"{update.loss:.4f}")
+
+    try:
+        result = train_workdir(
+            args.work_dir,
+            args.model,
+            config,
+            specimens=args.specimens,
+            resume=args.resume,
+            progress=progress,
+        )
+    finally:
+        if "bar" in bar_state:
+            bar_state["bar"].close()
+    _say(
+        f"trained {result.epochs} epochs ({result.steps} steps) in {result.seconds / 60:.1f} min "
+        f"on {result.device}; final loss {result.final_loss:.4f}"
+    )
+    _say(f"model: {result.model_path}")
+    _say(f"training log: {training_log_path(args.model)}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from ..workflow.evaluate import evaluate_folder
+
+    mesh_dir = None
+    if args.work is not None:
+        mesh_dir = args.work / "meshes"
+    summary = evaluate_folder(
+        args.out_dir,
+        args.truth,
+        args.report,
+        compare_dir=args.compare,
+        compare_name=args.compare_name,
+        mesh_dir=mesh_dir,
+    )
+    for name, result in summary.results.items():
+        _say(f"{name}: mean RMSE {result.mean_mm:.4f} mm over {result.n_specimens} specimens")
+    _say(f"report: {summary.report_html}")
+    return 0
+
+
+def cmd_landmark(args: argparse.Namespace) -> int:
+    from ..workflow.landmark import landmark_workdir
+
+    summary = landmark_workdir(
+        args.work_dir,
+        args.templates,
+        args.out,
+        model_path=args.model,
+        config=_landmark_config(args),
+        targets=args.targets,
+        id_pattern=args.id_pattern,
+    )
+    _print_landmark_summary(summary)
+    return 0
+
+
+def _print_landmark_summary(summary) -> None:
+    seconds = summary.seconds
+    _say(
+        f"landmarked {len(summary.targets)} specimens from {len(summary.templates)} templates "
+        f"({int(seconds['n_pairs'])} pairs) in {seconds['total_seconds']:.1f} s"
+    )
+    if summary.unpaired_templates:
+        _say(
+            f"  templates without a prepared mesh (ignored): {', '.join(summary.unpaired_templates)}"
+        )
+    if summary.flagged_specimens:
+        _say(f"  FLAGGED specimens (abnormal spread): {', '.join(summary.flagged_specimens)}")
+    for sid, labels in summary.flagged_landmarks.items():
+        _say(f"  flagged {sid}: landmarks {', '.join(labels)}")
+    for sid, labels in summary.suspicious_templates.items():
+        _say(
+            f"  SUSPICIOUS template {sid}: landmarks {', '.join(labels)} disagree with the consensus"
+        )
+    _say(f"outputs: {summary.out_dir} (<id>.mrk.json, <id>.fcsv, landmarks.csv, .tps, flags.json)")
+
+
+def cmd_correspond(args: argparse.Namespace) -> int:
+    from ..workflow.correspond import correspond_workdir
+
+    out = correspond_workdir(
+        args.work_dir, args.reference, args.out, model_path=args.model, targets=args.targets
+    )
+    _say(f"dense maps into {args.reference}: {out} (<target>.npz, index.json)")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from ..workflow.run import run_pipeline
+
+    summary = run_pipeline(
+        args.mesh_dir,
+        args.templates,
+        args.out,
+        truth_dir=args.truth,
+        compare_dir=args.compare,
+        target_vertices=args.vertices,
+        epochs=args.epochs,
+        learned=args.descriptors == "learned",
+        progress=_say,
+    )
+    _print_landmark_summary(summary.landmarks)
+    if summary.report_html:
+        _say(f"report: {summary.report_html}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from ..workflow.demo import run_demo
+
+    summary = run_demo(
+        args.out,
+        n_specimens=args.specimens,
+        n_vertices=args.vertices,
+        epochs=args.epochs,
+        random_state=args.seed,
+        progress=_say,
+    )
+    _say(
+        f"demo finished in {summary.seconds / 60:.1f} min: mean RMSE {summary.mean_rmse_mm:.4f} mm "
+        f"(untrained WKS baseline {summary.baseline_mean_rmse_mm:.4f} mm)"
+    )
+    _say(f"landmarks: {summary.out_dir / 'landmarks'}")
+    _say(f"model: {summary.model_path}")
+    _say(f"report: {summary.report_html}")
+    return 0

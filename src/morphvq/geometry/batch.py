@@ -94,9 +94,8 @@ def precompute_operators(
 
 
 def _single_thread_worker() -> None:
-    try:
-        from threadpoolctl import threadpool_limits
+    """Limit BLAS/OpenMP to one thread per worker: oversubscribed BLAS threads on small
+    dense products were measured 10-30x slower than one thread per process here."""
+    from threadpoolctl import threadpool_limits
 
-        threadpool_limits(1)
-    except ImportError:  # threadpoolctl ships with scipy's stack; without it BLAS stays default
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
+    threadpool_limits(1)

@@ -169,14 +169,17 @@ class LandmarkTransfer:
         return cls(
             n_basis=config.n_fmap_basis,
             fmap_lambda=config.fmap_lambda,
+            resolvent_gamma=config.resolvent_gamma,
             zoomout_to=config.zoomout_to,
             zoomout_step=config.zoomout_step,
             zoomout_samples=config.zoomout_samples,
             transfer=config.transfer,
             local_radius_mm=config.local_radius_mm,
+            max_neighbors=config.max_neighbors,
             combine=config.combine,
             n_templates=config.n_templates,
             outlier_z=config.outlier_z,
+            outlier_min_mm=config.outlier_min_mm,
             random_state=config.random_state,
         )
 
@@ -373,6 +376,39 @@ class LandmarkTransfer:
         prediction = self._predict_side(side, exclude)
         return prediction if return_details else (prediction.points_mm, prediction.spread_mm)
 
+    def predict_many(self, targets: Sequence[tuple], n_jobs: int = 1) -> list[LandmarkPrediction]:
+        """Detailed predictions for many targets, optionally over worker processes.
+
+        Parameters
+        ----------
+        targets : sequence of (operators, vertices_mm, faces, descriptors, exclude)
+            ``exclude`` is the template index of the target itself (leave-one-out) or None.
+        n_jobs : int
+            Single-threaded worker processes (BLAS threads thrash on the small products).
+
+        Returns
+        -------
+        list of LandmarkPrediction, in input order
+        """
+        self._check_fitted()
+        if n_jobs <= 1 or len(targets) < 2:
+            return [_predict_target(self, target) for target in targets]
+        chunks = [list(c) for c in np.array_split(np.arange(len(targets)), n_jobs) if len(c)]
+        saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
+        os.environ.update({k: "1" for k in _THREAD_VARIABLES})
+        try:
+            with ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn")) as pool:
+                parts = pool.map(
+                    _predict_chunk, [self] * len(chunks), [[targets[i] for i in c] for c in chunks]
+                )
+                return [p for part in parts for p in part]
+        finally:
+            for key, value in saved.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
+
     def dense_maps(
         self, template_index: int, target_operators, target_descriptors=None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -439,3 +475,14 @@ _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS
 
 def _leave_out_chunk(estimator: LandmarkTransfer, targets: np.ndarray) -> list[LandmarkPrediction]:
     return [estimator._predict_side(estimator.sides_[t], int(t)) for t in targets]
+
+
+def _predict_target(estimator: LandmarkTransfer, target: tuple) -> LandmarkPrediction:
+    operators, vertices_mm, faces, descriptors, exclude = target
+    return estimator.predict(
+        operators, vertices_mm, faces, descriptors, exclude, return_details=True
+    )
+
+
+def _predict_chunk(estimator: LandmarkTransfer, targets: list) -> list[LandmarkPrediction]:
+    return [_predict_target(estimator, target) for target in targets]

@@ -86,7 +86,9 @@ class DescriptorSource:
         back from disk, so only learned features are stored.
         """
         if self.model_path is None:
-            return self.compute(operators if operators is not None else self.work.operators(specimen))
+            return self.compute(
+                operators if operators is not None else self.work.operators(specimen)
+            )
         key = self.work.records[specimen].cache_key
         path = self.directory / f"{key}.npy"
         if path.exists():

@@ -40,7 +40,10 @@ def load_predictions(out_dir: str | Path) -> dict[str, LandmarkSet]:
     files = sorted(out_dir.glob("*.mrk.json"))
     if not files:
         return load_landmark_folder(out_dir)
-    return {p.name[: -len(".mrk.json")]: read_landmarks(p, name=p.name[: -len(".mrk.json")]) for p in files}
+    return {
+        p.name[: -len(".mrk.json")]: read_landmarks(p, name=p.name[: -len(".mrk.json")])
+        for p in files
+    }
 
 
 def _uncertainty(out_dir: Path, ids: list[str]) -> tuple[dict, dict]:
@@ -84,7 +87,7 @@ def evaluate_folder(
     results = {method_name: evaluate_sets(predictions, truth, method=method_name)}
     other = None
     if compare_dir is not None:
-        other = load_landmark_folder(compare_dir)
+        other = load_predictions(compare_dir)
         results[compare_name] = evaluate_sets(other, truth, method=compare_name)
     uncertainty, flags = _uncertainty(out_dir, sorted(predictions))
 

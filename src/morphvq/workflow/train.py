@@ -42,7 +42,9 @@ def train_workdir(
     if missing:
         raise ConfigError(f"{work.root}: specimens not prepared: {', '.join(missing)}")
     if len(ids) < 2:
-        raise ConfigError(f"{work.root}: training needs at least 2 prepared specimens, got {len(ids)}")
+        raise ConfigError(
+            f"{work.root}: training needs at least 2 prepared specimens, got {len(ids)}"
+        )
     operators = [work.operators(specimen) for specimen in ids]
     logger.info("training on %d specimens from %s", len(ids), work.root)
     return train_model(

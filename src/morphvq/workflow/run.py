@@ -1,0 +1,72 @@
+"""``morphvq run``: prepare, train, landmark and evaluate in one command (resumable)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import LandmarkConfig, TrainConfig, config_from_dict, config_to_dict
+from .evaluate import evaluate_folder
+from .landmark import LandmarkSummary, landmark_workdir
+from .prepare import prepare_folder
+from .train import train_workdir
+
+__all__ = ["RunSummary", "run_pipeline"]
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    out_dir: Path
+    landmarks: LandmarkSummary
+    model_path: Path | None
+    report_html: Path | None
+
+
+def run_pipeline(
+    mesh_dir: str | Path,
+    templates_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    truth_dir: str | Path | None = None,
+    compare_dir: str | Path | None = None,
+    target_vertices: int | None = None,
+    epochs: int | None = None,
+    learned: bool = True,
+    train_config: TrainConfig = TrainConfig(),
+    landmark_config: LandmarkConfig = LandmarkConfig(),
+    progress=None,
+) -> RunSummary:
+    """The whole pipeline; ``OUT/`` gets the landmarks, ``OUT/work``, ``OUT/model.pt``, ``OUT/report``.
+
+    Without ``truth_dir`` the report scores the templates' leave-one-out predictions against
+    the templates themselves: the error to expect on the unlabelled specimens.
+    Re-running the same command resumes: prepared meshes, cached operators and a finished
+    or partly trained model are reused.
+    """
+    say = progress or (lambda message: None)
+    out_dir = Path(out_dir)
+    work = out_dir / "work"
+    say(f"prepare {mesh_dir} -> {work}")
+    prepare_folder(mesh_dir, work, target_vertices=target_vertices)
+    model = None
+    if learned:
+        model = out_dir / "model.pt"
+        if epochs:
+            train_config = config_from_dict(
+                TrainConfig, {**config_to_dict(train_config), "epochs": epochs}
+            )
+        say(f"train -> {model}")
+        train_workdir(work, model, train_config, resume=model.exists())
+    say(f"landmark -> {out_dir}")
+    landmarks = landmark_workdir(
+        work, templates_dir, out_dir, model_path=model, config=landmark_config
+    )
+    say("evaluate")
+    summary = evaluate_folder(
+        out_dir,
+        truth_dir or templates_dir,
+        out_dir / "report",
+        compare_dir=compare_dir,
+        mesh_dir=work / "meshes",
+    )
+    return RunSummary(out_dir, landmarks, model, summary.report_html)
