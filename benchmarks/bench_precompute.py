@@ -75,7 +75,7 @@ def main() -> None:
         "settings": config_to_dict(settings),
         "commit": commit(),
         "machine": machine(),
-        "command": "python benchmarks/bench_precompute.py --jobs %d" % args.jobs,
+        "command": f"python benchmarks/bench_precompute.py --jobs {args.jobs}",
     }
     write_json("precompute", result)
     update_results_section(
