@@ -130,7 +130,7 @@ class LandmarkConfig:
     zoomout_to: int = 100  # <= n_fmap_basis disables ZoomOut refinement
     zoomout_step: int = 5
     zoomout_samples: int = 1000  # vertices sampled per shape for ZoomOut (0: all)
-    transfer: str = "local_rigid"  # "vertex", "barycentric" or "local_rigid"
+    transfer: str = "local_rigid"  # "vertex", "barycentric", "local_rigid" or "local_icp"
     local_radius_mm: float = 1.5
     max_neighbors: int = 32  # template vertices per landmark in the local rigid fit
     combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
@@ -141,7 +141,9 @@ class LandmarkConfig:
     random_state: int = 0
 
     def __post_init__(self) -> None:
-        _check_choice("transfer", self.transfer, ("vertex", "barycentric", "local_rigid"))
+        _check_choice(
+            "transfer", self.transfer, ("vertex", "barycentric", "local_rigid", "local_icp")
+        )
         _check_choice(
             "combine",
             self.combine,

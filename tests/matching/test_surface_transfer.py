@@ -82,3 +82,57 @@ def test_unknown_transfer_lists_choices():
     template = TemplateLandmarks.build(vertices, faces, vertices[:2])
     with pytest.raises(ValueError, match="'vertex', 'barycentric', 'local_rigid'"):
         transfer_landmarks(template, vertices[template.query_vertices], "nearest")
+
+
+def _landmarks_on(vertices, faces, seed, count=6):
+    rng = np.random.default_rng(seed)
+    chosen = rng.integers(len(faces), size=count)
+    return np.einsum("mk,mkd->md", rng.dirichlet(np.ones(3), size=count), vertices[faces[chosen]])
+
+
+def test_local_icp_is_exact_under_rigid_motion():
+    from scipy.spatial import cKDTree
+
+    vertices, faces = ellipsoid(3)
+    landmarks = _landmarks_on(vertices, faces, 3)
+    motion, shift = rotation(7), np.array([10.0, -4.0, 2.0])
+    moved = vertices @ motion.T + shift
+    template = TemplateLandmarks.build(
+        vertices, faces, landmarks, radius_mm=0.3, max_neighbors=16, patch_radius_mm=0.4
+    )
+    mapped = moved[template.query_vertices]
+    result = transfer_landmarks(
+        template, mapped, "local_icp", MeshSurface(moved, faces), target_tree=cKDTree(moved)
+    )
+    assert np.allclose(result, landmarks @ motion.T + shift, atol=1e-6)
+
+
+def test_local_icp_corrects_a_sliding_map():
+    """A map sliding every correspondence along the surface is pulled back by the geometry."""
+    from scipy.spatial import cKDTree
+
+    from morphvq.geometry.synthetic import make_specimen
+
+    specimen = make_specimen(0, n_vertices=3000, pose=False)
+    vertices, faces = specimen.vertices, specimen.faces
+    landmarks = specimen.landmarks.points
+    template = TemplateLandmarks.build(vertices, faces, landmarks, radius_mm=1.0, max_neighbors=32)
+    tree = cKDTree(vertices)
+    shifted = vertices[template.query_vertices] + np.array([0.2, 0.1, 0.0])
+    slid = vertices[tree.query(shifted)[1]]  # images moved ~0.2 mm, kept on the surface
+    surface = MeshSurface(vertices, faces)
+    rigid = transfer_landmarks(template, slid, "local_rigid", surface)
+    icp = transfer_landmarks(template, slid, "local_icp", surface, target_tree=tree, icp_anchor=0.05)
+    error_rigid = np.linalg.norm(rigid - landmarks, axis=1)
+    error_icp = np.linalg.norm(icp - landmarks, axis=1)
+    # At a sharp tip (landmark 1, the incisor tip) the patch geometry pins the position; on
+    # smooth regions ICP has nothing to hold on to, so overall it must merely not be worse.
+    assert error_icp[0] < 0.5 * error_rigid[0]
+    assert error_icp.mean() <= error_rigid.mean()
+
+
+def test_local_icp_needs_a_target_tree():
+    vertices, faces = ellipsoid(2)
+    template = TemplateLandmarks.build(vertices, faces, vertices[:2])
+    with pytest.raises(ValueError, match="target_tree"):
+        transfer_landmarks(template, vertices[template.query_vertices], "local_icp")

@@ -60,7 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--targets", nargs="*", default=None, help="ids to landmark (default: all)")
     p.add_argument("--id-pattern", default=None)
     p.add_argument("--config", type=Path, default=None, help="YAML with LandmarkConfig fields")
-    p.add_argument("--transfer", choices=("vertex", "barycentric", "local_rigid"), default=None)
+    p.add_argument(
+        "--transfer", choices=("vertex", "barycentric", "local_rigid", "local_icp"), default=None
+    )
     p.add_argument(
         "--combine",
         choices=("median", "geometric_median", "trimmed_mean", "weighted_median"),

@@ -20,6 +20,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..errors import NotFittedError
 from .combine import (
@@ -102,6 +103,7 @@ class _Side:
     samples: SampledBasis
     vertices_mm: np.ndarray
     surface: MeshSurface
+    tree: cKDTree  # target vertices (mm), for ICP refinement
 
 
 class LandmarkTransfer:
@@ -216,6 +218,7 @@ class LandmarkTransfer:
             samples=SampledBasis.build(evecs, samples, self._sizes()),
             vertices_mm=np.asarray(vertices_mm, dtype=np.float64),
             surface=MeshSurface(vertices_mm, faces),
+            tree=cKDTree(np.asarray(vertices_mm, dtype=np.float64)),
         )
 
     def fit(
@@ -317,7 +320,12 @@ class LandmarkTransfer:
             image = nearest_neighbors(
                 rows, target.evecs[:, :k2], target.sqnorm if k2 == target.evecs.shape[1] else None
             )
-            estimates[i] = transfer_landmarks(template, target.vertices_mm[image], self.transfer)
+            estimates[i] = transfer_landmarks(
+                template,
+                target.vertices_mm[image],
+                self.transfer,
+                target_tree=target.tree if self.transfer == "local_icp" else None,
+            )
             map_error[i] = orthogonality_error(fmap)
         if self.transfer != "vertex":
             flat = estimates[used].reshape(-1, 3)

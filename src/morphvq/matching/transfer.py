@@ -9,6 +9,10 @@ templates, through leading axes). Strategies:
 - ``"local_rigid"``: a weighted rigid (Kabsch) fit from the template vertices within
   ``radius_mm`` of the landmark to their images, applied to the exact landmark point and
   projected onto the target surface.
+- ``"local_icp"``: the local rigid fit, then refined by a few iterations of trimmed ICP of the
+  template's surface patch around the landmark against the target surface, with the map's
+  correspondences kept as an anchor. The map fixes the coarse placement; the geometry of the
+  patch removes the map's local, systematic sliding.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ __all__ = [
     "transfer_landmarks",
 ]
 
-TRANSFERS = ("vertex", "barycentric", "local_rigid")
+TRANSFERS = ("vertex", "barycentric", "local_rigid", "local_icp")
 
 
 def check_transfer(transfer: str) -> None:
@@ -58,6 +62,10 @@ class TemplateLandmarks:
         Template positions of the neighbourhood vertices.
     query_vertices : (q,) int64
         Every template vertex the strategies need mapped (sorted, unique).
+    patch_mm : (L, p, 3) float64
+        Template surface points around each landmark for ICP refinement (padded by repeats).
+    patch_weights : (L, p) float64
+        1 on real patch points, 0 on padding.
     """
 
     landmarks_mm: np.ndarray
@@ -68,6 +76,8 @@ class TemplateLandmarks:
     neighborhood_weights: np.ndarray
     neighborhood_mm: np.ndarray
     query_vertices: np.ndarray
+    patch_mm: np.ndarray | None = None
+    patch_weights: np.ndarray | None = None
 
     @classmethod
     def build(
@@ -78,6 +88,8 @@ class TemplateLandmarks:
         radius_mm: float = 1.5,
         max_neighbors: int = 48,
         random_state: int = 0,
+        patch_radius_mm: float = 1.0,
+        max_patch: int = 96,
     ) -> TemplateLandmarks:
         """Locate landmarks on the template and gather their neighbourhoods.
 
@@ -109,6 +121,14 @@ class TemplateLandmarks:
             chosen = np.concatenate([[nearest[row]], others])
             neighborhood[row, : len(chosen)] = chosen
             weights[row, : len(chosen)] = 1.0
+        patch = np.repeat(vertices_mm[nearest][:, None, :], max(1, int(max_patch)), axis=1)
+        patch_weights = np.zeros(patch.shape[:2])
+        for row, ball in enumerate(tree.query_ball_point(landmarks_mm, r=patch_radius_mm)):
+            ball = np.asarray(ball, dtype=np.int64)
+            if len(ball) > patch.shape[1]:
+                ball = np.sort(rng.choice(ball, size=patch.shape[1], replace=False))
+            patch[row, : len(ball)] = vertices_mm[ball]
+            patch_weights[row, : len(ball)] = 1.0
         corners = surface.corners(faces)
         query = np.unique(np.concatenate([nearest, corners.ravel(), neighborhood.ravel()]))
         return cls(
@@ -120,6 +140,8 @@ class TemplateLandmarks:
             neighborhood_weights=weights,
             neighborhood_mm=vertices_mm[neighborhood],
             query_vertices=query.astype(np.int64),
+            patch_mm=patch,
+            patch_weights=patch_weights,
         )
 
     def local_index(self, vertex_indices: np.ndarray) -> np.ndarray:
@@ -180,6 +202,9 @@ def transfer_landmarks(
     transfer: str = "local_rigid",
     target_surface: MeshSurface | None = None,
     robust_iterations: int = 1,
+    target_tree: cKDTree | None = None,
+    icp_iterations: int = 8,
+    icp_anchor: float = 0.3,
 ) -> np.ndarray:
     """Landmarks of one template placed on a target, given where its query vertices map.
 
@@ -196,6 +221,11 @@ def transfer_landmarks(
     robust_iterations : int
         Local rigid only: refits that down-weight correspondences whose residual exceeds three
         times the median residual of their neighbourhood.
+    target_tree : scipy.spatial.cKDTree, optional
+        KD-tree of the target vertices (mm); required by ``"local_icp"``.
+    icp_iterations : int
+    icp_anchor : float
+        Weight of the map's correspondences relative to the ICP pairs in each refit.
 
     Returns
     -------
@@ -225,7 +255,44 @@ def transfer_landmarks(
             typical = np.nanmedian(masked, axis=-1, keepdims=True)
             weights = np.where(residual <= 3.0 * typical + 1e-9, weights, 0.0)
             rotation, translation = weighted_rigid_fit(source, images, weights)
+        if transfer == "local_icp":
+            if target_tree is None or images.ndim != 3:
+                raise ValueError("local_icp needs target_tree and one target (no leading axes)")
+            rotation, translation = _refine_icp(
+                template, source, images, weights, rotation, translation, target_tree,
+                icp_iterations, icp_anchor,
+            )
         points = apply_rigid(rotation, translation, template.landmarks_mm)
     if target_surface is not None and points.ndim == 2:
         points = target_surface.project(points)[0]
     return points
+
+
+def _refine_icp(template, source, images, weights, rotation, translation, tree, iterations, anchor):
+    """Trimmed point-to-point ICP of each landmark's template patch onto the target vertices.
+
+    Each refit is one weighted Kabsch over the ICP pairs (patch point -> nearest target vertex,
+    the farthest 20% dropped) and the map's own pairs weighted by ``anchor``, so that in flat
+    regions, where ICP alone would slide, the map still holds the patch in place.
+    """
+    patch = template.patch_mm  # (L, p, 3)
+    patch_weights = template.patch_weights
+    n_landmarks, n_patch, _ = patch.shape
+    anchor_weights = weights * (anchor * n_patch / np.maximum(weights.sum(-1, keepdims=True), 1e-9))
+    both_source = np.concatenate([patch, source], axis=1)
+    for _ in range(max(0, int(iterations))):
+        moved = apply_rigid(rotation[:, None], translation[:, None], patch)
+        distance, nearest = tree.query(moved.reshape(-1, 3))
+        distance = distance.reshape(n_landmarks, n_patch)
+        matched = tree.data[nearest].reshape(n_landmarks, n_patch, 3)
+        real = patch_weights > 0
+        ordered = np.sort(np.where(real, distance, np.inf), axis=1)
+        rank = np.maximum(np.floor(0.8 * (real.sum(1) - 1)).astype(np.int64), 0)
+        cutoff = ordered[np.arange(n_landmarks), rank][:, None]
+        icp_weights = np.where((patch_weights > 0) & (distance <= cutoff), 1.0, 0.0)
+        rotation, translation = weighted_rigid_fit(
+            both_source,
+            np.concatenate([matched, images], axis=1),
+            np.concatenate([icp_weights, anchor_weights], axis=1),
+        )
+    return rotation, translation
