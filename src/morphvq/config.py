@@ -130,9 +130,11 @@ class LandmarkConfig:
     zoomout_to: int = 100  # <= n_fmap_basis disables ZoomOut refinement
     zoomout_step: int = 5
     zoomout_samples: int = 1000  # vertices sampled per shape for ZoomOut (0: all)
-    transfer: str = "local_rigid"  # "vertex", "barycentric", "local_rigid" or "local_icp"
+    transfer: str = "local_icp"  # "vertex", "barycentric", "local_rigid" or "local_icp"
     local_radius_mm: float = 1.5
     max_neighbors: int = 32  # template vertices per landmark in the local rigid fit
+    surface: str = "auto"  # "auto", "offset", "project" or "free" (see LandmarkTransfer)
+    free_offset_spread_mm: float = 0.1  # "auto": offsets varying more than this stay free
     combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
     n_templates: int = 0  # 0 uses every template; otherwise keep the best-mapped ones
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
@@ -144,6 +146,7 @@ class LandmarkConfig:
         _check_choice(
             "transfer", self.transfer, ("vertex", "barycentric", "local_rigid", "local_icp")
         )
+        _check_choice("surface", self.surface, ("auto", "offset", "project", "free"))
         _check_choice(
             "combine",
             self.combine,

@@ -52,7 +52,7 @@ def test_init_stores_hyperparameters_only():
     estimator = LandmarkTransfer(transfer="nearest")  # validated in fit, not __init__
     assert estimator.transfer == "nearest" and not hasattr(estimator, "sides_")
     config = LandmarkTransfer.from_config(LandmarkConfig(zoomout_to=60))
-    assert config.zoomout_to == 60 and config.transfer == "local_rigid"
+    assert config.zoomout_to == 60 and config.transfer == LandmarkConfig().transfer
 
 
 def test_bad_option_is_rejected_in_fit(specimens):
@@ -99,3 +99,26 @@ def test_planted_wrong_template_landmark_is_flagged(specimens):
     # on most targets the planted template estimate is the flagged one
     others = [t for t in range(N_SPECIMENS) if t != 1]
     assert result.template_flags[others, 1, 4].mean() >= 0.5
+
+
+def test_surface_modes_place_points_as_documented(specimens):
+    """ "project" lands on the surface; "free" keeps the fits' placement; "offset" in between."""
+    from morphvq.matching.surface import MeshSurface
+
+    items, operators = specimens
+    target = items[3]
+    surface = MeshSurface(target.vertices, target.faces)
+    distances = {}
+    for mode in ("project", "free", "offset", "auto"):
+        estimator = _fit(_estimator(surface=mode), specimens)
+        points, _ = estimator.predict(operators[3], target.vertices, target.faces, exclude=3)
+        distances[mode] = surface.project(points)[2]
+    assert np.allclose(distances["project"], 0.0, atol=1e-9)
+    assert distances["free"].max() > 1e-4
+    # The synthetic landmarks lie exactly on their surface: template offsets are tiny.
+    assert distances["offset"].max() < 0.05
+
+
+def test_unknown_surface_mode_lists_choices(specimens):
+    with pytest.raises(ValueError, match="'auto', 'offset', 'project', 'free'"):
+        _fit(_estimator(surface="snap"), specimens)

@@ -122,7 +122,9 @@ def test_local_icp_corrects_a_sliding_map():
     slid = vertices[tree.query(shifted)[1]]  # images moved ~0.2 mm, kept on the surface
     surface = MeshSurface(vertices, faces)
     rigid = transfer_landmarks(template, slid, "local_rigid", surface)
-    icp = transfer_landmarks(template, slid, "local_icp", surface, target_tree=tree, icp_anchor=0.05)
+    icp = transfer_landmarks(
+        template, slid, "local_icp", surface, target_tree=tree, icp_anchor=0.05
+    )
     error_rigid = np.linalg.norm(rigid - landmarks, axis=1)
     error_icp = np.linalg.norm(icp - landmarks, axis=1)
     # At a sharp tip (landmark 1, the incisor tip) the patch geometry pins the position; on
@@ -136,3 +138,13 @@ def test_local_icp_needs_a_target_tree():
     template = TemplateLandmarks.build(vertices, faces, vertices[:2])
     with pytest.raises(ValueError, match="target_tree"):
         transfer_landmarks(template, vertices[template.query_vertices], "local_icp")
+
+
+def test_surface_offset_is_signed_along_outward_normal():
+    vertices, faces = ellipsoid(4, radii=(1.0, 1.0, 1.0))
+    directions = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]])
+    landmarks = directions * np.array([[1.05], [0.95], [1.0]])
+    template = TemplateLandmarks.build(vertices, faces, landmarks, radius_mm=0.2)
+    assert template.surface_offset_mm[0] == pytest.approx(0.05, abs=0.01)
+    assert template.surface_offset_mm[1] == pytest.approx(-0.05, abs=0.01)
+    assert template.surface_offset_mm[2] == pytest.approx(0.0, abs=0.01)

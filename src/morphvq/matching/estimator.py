@@ -20,7 +20,6 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..errors import NotFittedError
 from .combine import (
@@ -103,7 +102,6 @@ class _Side:
     samples: SampledBasis
     vertices_mm: np.ndarray
     surface: MeshSurface
-    tree: cKDTree  # target vertices (mm), for ICP refinement
 
 
 class LandmarkTransfer:
@@ -131,6 +129,15 @@ class LandmarkTransfer:
     outlier_min_mm : float
         Template estimates closer than this to the consensus are never flagged.
     random_state : int
+    surface : {"auto", "offset", "project", "free"}
+        Where estimates end up. "project": on the target surface; "free": wherever the local
+        fits put them (carrying each template landmark's offset from its surface, and the fits'
+        noise); "offset": projected, then moved along the target normal by the templates'
+        median signed offset, so landmarks that experts place just beyond a thin edge or in a
+        notch keep that offset while the others stay on the surface; "auto": "offset", except
+        for landmarks whose template offsets vary by more than ``free_offset_spread_mm``
+        (standard deviation), which are left "free".
+    free_offset_spread_mm : float
     """
 
     def __init__(
@@ -141,7 +148,7 @@ class LandmarkTransfer:
         zoomout_to: int = 100,
         zoomout_step: int = 5,
         zoomout_samples: int = 1000,
-        transfer: str = "local_rigid",
+        transfer: str = "local_icp",
         local_radius_mm: float = 1.5,
         max_neighbors: int = 32,
         combine: str = "median",
@@ -149,6 +156,8 @@ class LandmarkTransfer:
         outlier_z: float = 3.5,
         outlier_min_mm: float = 0.5,
         random_state: int = 0,
+        surface: str = "auto",
+        free_offset_spread_mm: float = 0.1,
     ) -> None:
         self.n_basis = n_basis
         self.fmap_lambda = fmap_lambda
@@ -164,6 +173,8 @@ class LandmarkTransfer:
         self.outlier_z = outlier_z
         self.outlier_min_mm = outlier_min_mm
         self.random_state = random_state
+        self.surface = surface
+        self.free_offset_spread_mm = free_offset_spread_mm
 
     @classmethod
     def from_config(cls, config) -> LandmarkTransfer:
@@ -183,6 +194,8 @@ class LandmarkTransfer:
             outlier_z=config.outlier_z,
             outlier_min_mm=config.outlier_min_mm,
             random_state=config.random_state,
+            surface=config.surface,
+            free_offset_spread_mm=config.free_offset_spread_mm,
         )
 
     # ------------------------------------------------------------------ fitting
@@ -218,7 +231,6 @@ class LandmarkTransfer:
             samples=SampledBasis.build(evecs, samples, self._sizes()),
             vertices_mm=np.asarray(vertices_mm, dtype=np.float64),
             surface=MeshSurface(vertices_mm, faces),
-            tree=cKDTree(np.asarray(vertices_mm, dtype=np.float64)),
         )
 
     def fit(
@@ -251,6 +263,10 @@ class LandmarkTransfer:
         """
         check_transfer(self.transfer)
         _check_method(self.combine)
+        if self.surface not in _SURFACES:
+            raise ValueError(
+                f"surface={self.surface!r} is not one of {', '.join(map(repr, _SURFACES))}"
+            )
         n = len(template_operators)
         lengths = {len(template_vertices_mm), len(template_faces), len(template_landmarks), n}
         if template_descriptors is not None:
@@ -324,18 +340,33 @@ class LandmarkTransfer:
                 template,
                 target.vertices_mm[image],
                 self.transfer,
-                target_tree=target.tree if self.transfer == "local_icp" else None,
+                target_tree=target.surface.tree if self.transfer == "local_icp" else None,
             )
             map_error[i] = orthogonality_error(fmap)
-        if self.transfer != "vertex":
+        free = estimates.copy()  # where the local fits put them, before any projection
+        if self.transfer != "vertex" and self.surface != "free":
             flat = estimates[used].reshape(-1, 3)
             estimates[used] = target.surface.project(flat)[0].reshape(len(used), -1, 3)
         if 0 < int(self.n_templates) < used.size:
             worst = used[np.argsort(map_error[used])[int(self.n_templates) :]]
             estimates[worst] = np.nan
+            free[worst] = np.nan
         weights = np.nan_to_num(quality_weights(np.nan_to_num(map_error, nan=np.inf)), nan=0.0)
         points, spread = combine_estimates(estimates, self.combine, weights)
-        points = target.surface.project(points)[0]
+        if self.surface != "free":
+            points, where, _ = target.surface.project(points)
+            if self.surface in ("offset", "auto"):
+                offsets = np.stack([self.templates_[i].surface_offset_mm for i in used])
+                normals = target.surface.face_normals(where.face)
+                points = points + np.median(offsets, axis=0)[:, None] * normals
+            if self.surface == "auto":
+                # Landmarks whose offset from the surface varies between templates are not
+                # "on the surface plus a fixed offset": keep the local fits' own placement.
+                loose = offsets.std(axis=0) > self.free_offset_spread_mm
+                if loose.any():
+                    free_points, free_spread = combine_estimates(free, self.combine, weights)
+                    points[loose] = free_points[loose]
+                    spread[loose] = free_spread[loose]
         flags, _ = estimate_outliers(estimates, points, self.outlier_z, self.outlier_min_mm)
         return LandmarkPrediction(
             points_mm=points,
@@ -478,6 +509,7 @@ class LandmarkTransfer:
         )
 
 
+_SURFACES = ("auto", "offset", "project", "free")
 _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 

@@ -122,6 +122,17 @@ class MeshSurface:
         incident[corners[order], slot] = order // 3
         self._incident = incident
 
+    @property
+    def tree(self) -> cKDTree:
+        """KD-tree of the vertices (shared with callers that need nearest vertices)."""
+        return self._tree
+
+    def face_normals(self, face_indices: np.ndarray) -> np.ndarray:
+        """(m, 3) unit normals of the given triangles (outward for outward-oriented meshes)."""
+        triangles = self.vertices[self.faces[np.asarray(face_indices, dtype=np.int64)]]
+        normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+        return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+
     def project(self, points: np.ndarray) -> tuple[np.ndarray, SurfacePoint, np.ndarray]:
         """Closest surface point of each query point.
 

@@ -66,6 +66,9 @@ class TemplateLandmarks:
         Template surface points around each landmark for ICP refinement (padded by repeats).
     patch_weights : (L, p) float64
         1 on real patch points, 0 on padding.
+    surface_offset_mm : (L,) float64
+        Signed distance of each landmark from the template surface along the outward normal
+        (experts place some landmarks just beyond a thin edge or inside a notch).
     """
 
     landmarks_mm: np.ndarray
@@ -78,6 +81,7 @@ class TemplateLandmarks:
     query_vertices: np.ndarray
     patch_mm: np.ndarray | None = None
     patch_weights: np.ndarray | None = None
+    surface_offset_mm: np.ndarray | None = None
 
     @classmethod
     def build(
@@ -109,7 +113,11 @@ class TemplateLandmarks:
         landmarks_mm = np.asarray(landmarks_mm, dtype=np.float64).reshape(-1, 3)
         tree = cKDTree(vertices_mm)
         _, nearest = tree.query(landmarks_mm)
-        _, surface, _ = MeshSurface(vertices_mm, faces).project(landmarks_mm)
+        template_surface = MeshSurface(vertices_mm, faces)
+        on_surface, surface, _ = template_surface.project(landmarks_mm)
+        offset = np.einsum(
+            "ld,ld->l", landmarks_mm - on_surface, template_surface.face_normals(surface.face)
+        )
         rng = np.random.default_rng(random_state)
         width = max(1, int(max_neighbors))
         neighborhood = np.repeat(np.asarray(nearest, dtype=np.int64)[:, None], width, axis=1)
@@ -142,6 +150,7 @@ class TemplateLandmarks:
             query_vertices=query.astype(np.int64),
             patch_mm=patch,
             patch_weights=patch_weights,
+            surface_offset_mm=offset,
         )
 
     def local_index(self, vertex_indices: np.ndarray) -> np.ndarray:
@@ -259,8 +268,15 @@ def transfer_landmarks(
             if target_tree is None or images.ndim != 3:
                 raise ValueError("local_icp needs target_tree and one target (no leading axes)")
             rotation, translation = _refine_icp(
-                template, source, images, weights, rotation, translation, target_tree,
-                icp_iterations, icp_anchor,
+                template,
+                source,
+                images,
+                weights,
+                rotation,
+                translation,
+                target_tree,
+                icp_iterations,
+                icp_anchor,
             )
         points = apply_rigid(rotation, translation, template.landmarks_mm)
     if target_surface is not None and points.ndim == 2:
