@@ -136,7 +136,7 @@ class LandmarkConfig:
     surface: str = "auto"  # "auto", "offset", "project" or "free" (see LandmarkTransfer)
     free_offset_spread_mm: float = 0.1  # "auto": offsets varying more than this stay free
     combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
-    n_templates: int = 0  # 0 uses every template; otherwise keep the best-mapped ones
+    n_templates: int = 30  # keep the 30 least distorted maps per target (0: all templates)
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
     outlier_min_mm: float = 0.5  # template estimates closer than this are never flagged
     n_jobs: int = 0  # worker processes for many targets (0: all cores)
