@@ -227,3 +227,45 @@ def test_learned_and_wks_descriptors_are_cached_per_model(dataset, prepared, mod
     assert (source.directory / f"{work.records[dataset.names[0]].cache_key}.npy").exists()
     np.testing.assert_array_equal(first, source.get(dataset.names[0]))
     assert first.shape == (work.records[dataset.names[0]].n_vertices, 32)
+
+
+def test_cli_run_and_correspond(dataset, prepared, tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(
+        [
+            "run",
+            str(dataset.mesh_dir),
+            "--templates",
+            str(dataset.landmark_dir),
+            "--out",
+            str(out),
+            "--descriptors",
+            "wks",
+        ]
+    )
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    assert "report:" in printed
+    assert len(list(out.glob("*.mrk.json"))) == N_SPECIMENS
+    assert (out / "report" / "report.html").exists()
+    maps = tmp_path / "maps"
+    code = main(
+        [
+            "correspond",
+            str(prepared),
+            "--descriptors",
+            "wks",
+            "--reference",
+            dataset.names[0],
+            "--out",
+            str(maps),
+        ]
+    )
+    assert code == 0
+    stored = np.load(maps / f"{dataset.names[1]}.npz")
+    n_target = WorkDir(prepared).load().records[dataset.names[1]].n_vertices
+    p2p = stored["p2p_to_reference"]
+    assert p2p.shape == (n_target,)
+    assert p2p.min() >= 0 and p2p.max() < WorkDir(prepared).records[dataset.names[0]].n_vertices
+    # A sensible map covers much of the reference, not one vertex.
+    assert len(np.unique(p2p)) > 0.3 * n_target

@@ -17,6 +17,7 @@ import multiprocessing as mp
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
@@ -436,11 +437,20 @@ class LandmarkTransfer:
         saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
         os.environ.update({k: "1" for k in _THREAD_VARIABLES})
         try:
-            with ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn")) as pool:
-                parts = pool.map(
-                    _predict_chunk, [self] * len(chunks), [[targets[i] for i in c] for c in chunks]
+            try:
+                with ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn")) as pool:
+                    parts = pool.map(
+                        _predict_chunk,
+                        [self] * len(chunks),
+                        [[targets[i] for i in c] for c in chunks],
+                    )
+                    return [p for part in parts for p in part]
+            except BrokenProcessPool:
+                logger.warning(
+                    "worker processes could not start (a script calling morphvq needs an "
+                    "`if __name__ == '__main__':` guard); landmarking in this process instead"
                 )
-                return [p for part in parts for p in part]
+                return [_predict_target(self, target) for target in targets]
         finally:
             for key, value in saved.items():
                 if value is None:
