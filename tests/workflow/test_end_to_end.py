@@ -269,3 +269,21 @@ def test_cli_run_and_correspond(dataset, prepared, tmp_path, capsys):
     assert p2p.min() >= 0 and p2p.max() < WorkDir(prepared).records[dataset.names[0]].n_vertices
     # A sensible map covers much of the reference, not one vertex.
     assert len(np.unique(p2p)) > 0.3 * n_target
+
+
+def test_cli_train_reads_yaml_and_rejects_unknown_keys(prepared, tmp_path, capsys):
+    config = tmp_path / "train.yaml"
+    config.write_text(
+        "epochs: 1\nbatch_shapes: 3\nsteps_per_epoch: 2\nn_soft_samples: 200\n"
+        "n_fmap_basis: 20\nn_complex_fmap_basis: 10\n"
+        "network:\n  width: 16\n  n_blocks: 1\n  out_channels: 16\n"
+    )
+    model = tmp_path / "model.pt"
+    assert main(["train", str(prepared), "--model", str(model), "--config", str(config)]) == 0
+    assert "model:" in capsys.readouterr().out and model.exists()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("epochs: 1\nlearning_rate: 0.1\n")
+    code = main(["train", str(prepared), "--model", str(model), "--config", str(bad)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "learning_rate" in err and "unknown key" in err

@@ -36,7 +36,7 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     from ..io.specimens import find_meshes
     from ..workflow.prepare import prepare_folder
 
-    settings = load_yaml_config(ShapeSettings, args.config) if args.config else ShapeSettings()
+    settings = _config(ShapeSettings, args.config)
     n_meshes = len(find_meshes(args.mesh_dir, pattern=args.id_pattern))
     with _bar(2 * n_meshes, "prepare") as bar:
         summary = prepare_folder(
@@ -81,38 +81,33 @@ def cmd_mesh_from_labels(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config(cls, path, **overrides):
+    """A config from an optional YAML file, with the command line's non-None values on top."""
+    config = load_yaml_config(cls, path) if path else cls()
+    overrides = {key: value for key, value in overrides.items() if value is not None}
+    if not overrides:
+        return config
+    return config_from_dict(cls, {**config_to_dict(config), **overrides}, "command line")
+
+
 def _train_config(args: argparse.Namespace) -> TrainConfig:
-    config = (
-        load_yaml_config(TrainConfig, args.config)
-        if getattr(args, "config", None)
-        else TrainConfig()
+    return _config(
+        TrainConfig,
+        getattr(args, "config", None),
+        epochs=getattr(args, "epochs", None),
+        random_state=getattr(args, "seed", None),
+        device=getattr(args, "device", None),
     )
-    overrides = {}
-    if getattr(args, "epochs", None):
-        overrides["epochs"] = args.epochs
-    if getattr(args, "seed", None) is not None:
-        overrides["random_state"] = args.seed
-    if getattr(args, "device", None):
-        overrides["device"] = args.device
-    if overrides:
-        config = config_from_dict(TrainConfig, {**config_to_dict(config), **overrides})
-    return config
 
 
 def _landmark_config(args: argparse.Namespace) -> LandmarkConfig:
-    config = (
-        load_yaml_config(LandmarkConfig, args.config)
-        if getattr(args, "config", None)
-        else LandmarkConfig()
+    return _config(
+        LandmarkConfig,
+        getattr(args, "config", None),
+        transfer=getattr(args, "transfer", None),
+        combine=getattr(args, "combine", None),
+        n_templates=getattr(args, "n_templates", None),
     )
-    overrides = {}
-    for name in ("transfer", "combine", "n_templates"):
-        value = getattr(args, name, None)
-        if value is not None:
-            overrides[name] = value
-    if overrides:
-        config = config_from_dict(LandmarkConfig, {**config_to_dict(config), **overrides})
-    return config
 
 
 def cmd_train(args: argparse.Namespace) -> int:
