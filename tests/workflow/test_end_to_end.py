@@ -287,3 +287,20 @@ def test_cli_train_reads_yaml_and_rejects_unknown_keys(prepared, tmp_path, capsy
     err = capsys.readouterr().err
     assert code == 2
     assert "learning_rate" in err and "unknown key" in err
+
+
+def test_cli_mesh_from_labels_on_a_synthetic_volume(tmp_path, capsys):
+    nibabel = pytest.importorskip("nibabel")
+    grid = np.stack(np.meshgrid(*[np.arange(40)] * 3, indexing="ij"), axis=-1)
+    labels = (np.linalg.norm(grid - 19.5, axis=-1) < 12).astype(np.uint8)
+    affine = np.diag([0.5, 0.5, 0.5, 1.0])  # NIfTI (RAS) 0.5 mm voxels
+    nibabel.save(nibabel.Nifti1Image(labels, affine), tmp_path / "ball.nii.gz")
+    out = tmp_path / "ball.ply"
+    code = main(
+        ["mesh-from-labels", str(tmp_path / "ball.nii.gz"), "--out", str(out), "--vertices", "800"]
+    )
+    assert code == 0 and "wrote" in capsys.readouterr().out
+    mesh = read_mesh(out)
+    radius = np.linalg.norm(mesh.vertices - mesh.vertices.mean(axis=0), axis=1)
+    assert abs(len(mesh.vertices) - 800) < 80
+    assert radius.mean() == pytest.approx(6.0, abs=0.35)  # 12 voxels of 0.5 mm
