@@ -304,3 +304,13 @@ def test_cli_mesh_from_labels_on_a_synthetic_volume(tmp_path, capsys):
     radius = np.linalg.norm(mesh.vertices - mesh.vertices.mean(axis=0), axis=1)
     assert abs(len(mesh.vertices) - 800) < 80
     assert radius.mean() == pytest.approx(6.0, abs=0.35)  # 12 voxels of 0.5 mm
+
+
+def test_single_template_landmarks_the_others_not_itself(dataset, prepared, tmp_path):
+    templates = tmp_path / "one"
+    templates.mkdir()
+    only = dataset.names[0]
+    shutil.copy(dataset.landmark_dir / f"{only}_Landmarks_GT.fcsv", templates)
+    summary = landmark_workdir(prepared, templates, tmp_path / "out", config=FAST_LANDMARKS)
+    assert only not in summary.targets
+    assert len(summary.targets) == N_SPECIMENS - 1

@@ -46,7 +46,7 @@ def load_predictions(out_dir: str | Path) -> dict[str, LandmarkSet]:
     }
 
 
-def _uncertainty(out_dir: Path, ids: list[str]) -> tuple[dict, dict]:
+def _uncertainty(out_dir: Path) -> tuple[dict, dict]:
     table = out_dir / PREDICTIONS_CSV
     if not table.exists():
         return {}, {}
@@ -89,7 +89,7 @@ def evaluate_folder(
     if compare_dir is not None:
         other = load_predictions(compare_dir)
         results[compare_name] = evaluate_sets(other, truth, method=compare_name)
-    uncertainty, flags = _uncertainty(out_dir, sorted(predictions))
+    uncertainty, flags = _uncertainty(out_dir)
 
     from ..visualisation.boxplots import landmark_boxplot_figure
     from ..visualisation.overlay import landmark_overlay_figure, uncertainty_figure

@@ -121,9 +121,12 @@ def landmark_workdir(
     unknown = sorted(set(target_ids) - set(work.specimen_ids()))
     if unknown:
         raise ConfigError(f"{work.root}: targets not prepared: {', '.join(unknown)}")
-    needs_self_exclusion = len(template_ids) == 1 and template_ids[0] in target_ids
-    if needs_self_exclusion and len(target_ids) == 1:
-        raise LandmarkError("the only template cannot be landmarked from itself")
+    if len(template_ids) == 1 and template_ids[0] in target_ids:
+        # Leave-one-out of a single template leaves nothing to transfer from.
+        logger.warning("%s is the only template: it is not landmarked from itself", template_ids[0])
+        target_ids = tuple(t for t in target_ids if t != template_ids[0])
+        if not target_ids:
+            raise LandmarkError("the only template cannot be landmarked from itself")
     reference = templates[template_ids[0]]
     output_frame = reference.coordinate_system
 
