@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 from .errors import ConfigError
 
 __all__ = [
+    "DEFAULT_TARGET_VERTICES",
     "ShapeSettings",
     "NetworkConfig",
     "LossWeights",
@@ -27,6 +28,10 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+
+# Vertex budget of `prepare` (0 or None keeps the full resolution). Chosen on the skulls:
+# see benchmarks/RESULTS.md ("Skull benchmark"); the mandibles ship at this resolution.
+DEFAULT_TARGET_VERTICES = 12000
 
 
 @dataclass(frozen=True)
@@ -131,14 +136,18 @@ class LandmarkConfig:
     zoomout_step: int = 5
     zoomout_samples: int = 1000  # vertices sampled per shape for ZoomOut (0: all)
     transfer: str = "local_icp"  # "vertex", "barycentric", "local_rigid" or "local_icp"
-    local_radius_mm: float = 1.5
+    # Distances are fractions of the specimen size (median sqrt(surface area) of the templates;
+    # 18.5 mm for the mandibles, so 0.081 is the 1.5 mm measured there), so any unit works.
+    local_radius: float = 0.081  # neighbourhood of the local rigid fit
+    patch_radius: float = 0.054  # template patch fitted by local ICP
     max_neighbors: int = 32  # template vertices per landmark in the local rigid fit
     surface: str = "auto"  # "auto", "offset", "project" or "free" (see LandmarkTransfer)
-    free_offset_spread_mm: float = 0.1  # "auto": offsets varying more than this stay free
+    free_offset_spread: float = 0.0054  # "auto": offsets varying more than this stay free
     combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
     n_templates: int = 30  # keep the 30 least distorted maps per target (0: all templates)
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
-    outlier_min_mm: float = 0.5  # template estimates closer than this are never flagged
+    outlier_min: float = 0.027  # template estimates closer than this are never flagged
+    symmetry: str = "auto"  # "auto": fix left/right-swapped maps on symmetric bones; "off"
     n_jobs: int = 0  # worker processes for many targets (0: all cores)
     random_state: int = 0
 
@@ -147,6 +156,14 @@ class LandmarkConfig:
             "transfer", self.transfer, ("vertex", "barycentric", "local_rigid", "local_icp")
         )
         _check_choice("surface", self.surface, ("auto", "offset", "project", "free"))
+        _check_choice("symmetry", self.symmetry, ("auto", "off"))
+        for name in ("local_radius", "patch_radius", "free_offset_spread", "outlier_min"):
+            value = getattr(self, name)
+            if not 0.0 < value < 1.0:
+                raise ConfigError(
+                    f"LandmarkConfig.{name}={value!r}: a fraction of the specimen size, "
+                    "expected between 0 and 1"
+                )
         _check_choice(
             "combine",
             self.combine,

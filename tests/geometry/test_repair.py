@@ -79,7 +79,7 @@ def test_opposite_winding_pair_cancels(sphere):
     }
 
 
-def test_largest_component_is_kept(sphere, caplog):
+def test_small_fragment_is_dropped(sphere, caplog):
     vertices, faces = sphere
     small = vertices * 0.1 + [5.0, 0.0, 0.0]
     both_vertices = np.vstack([small, vertices])
@@ -87,10 +87,24 @@ def test_largest_component_is_kept(sphere, caplog):
     with caplog.at_level(logging.INFO, logger="morphvq.geometry.repair"):
         result = repair_mesh(both_vertices, both_faces, source=SOURCE)
     assert _steps(result) == ["small_components"]
-    assert any("largest of 2 components" in message for message in caplog.messages)
+    assert any("removed 1 of 2 components" in message for message in caplog.messages)
     np.testing.assert_array_equal(result.vertex_map, np.arange(len(vertices)) + len(vertices))
     _assert_map_is_truthful(result, both_vertices)
     assert check_mesh(result.vertices, result.faces).n_components == 1
+
+
+def test_stray_piece_larger_than_the_bone_is_kept_with_a_warning(sphere, caplog):
+    """The biggest piece is not always the specimen: no large part is dropped silently."""
+    vertices, faces = sphere
+    stray = vertices * 1.5 + [6.0, 0.0, 0.0]  # 2.25 times the bone's area
+    both_vertices = np.vstack([vertices, stray])
+    both_faces = np.vstack([faces, faces + len(vertices)])
+    with caplog.at_level(logging.WARNING, logger="morphvq.geometry.repair"):
+        result = repair_mesh(both_vertices, both_faces, source=SOURCE)
+    assert _steps(result) == ["large_components"]
+    assert len(result.vertices) == len(both_vertices)  # the bone is still there
+    assert any("kept 2 large separate pieces" in m and SOURCE in m for m in caplog.messages)
+    assert check_mesh(result.vertices, result.faces).n_components == 2
 
 
 def test_removed_face_is_filled(sphere):
@@ -124,9 +138,7 @@ def test_pinched_vertex_is_split(sphere):
     second_faces = faces + len(vertices)
     second_faces[second_faces == len(vertices)] = 0
     all_vertices = np.vstack([vertices, second])
-    result = repair_mesh(
-        all_vertices, np.vstack([faces, second_faces]), keep_largest_component=False
-    )
+    result = repair_mesh(all_vertices, np.vstack([faces, second_faces]), drop_fragments=False)
     assert "non_manifold_vertices" in _steps(result)
     report = check_mesh(result.vertices, result.faces)
     assert report.is_manifold and report.n_components == 2
@@ -134,18 +146,34 @@ def test_pinched_vertex_is_split(sphere):
     _assert_map_is_truthful(result, all_vertices)
 
 
-def test_non_manifold_edge_needs_pymeshfix(sphere):
+def test_non_manifold_edge_is_resolved_without_pymeshfix(sphere):
+    """A fin on a sphere edge: the fin face goes, the sphere stays closed and untouched."""
     vertices, faces = sphere
     a, b = faces[0, 0], faces[0, 1]
     vertices = np.vstack([vertices, [[0.0, 0.0, 3.0]], [[0.0, 0.1, 3.0]]])
     n = len(vertices)
     fin = [[b, a, n - 2], [a, n - 1, n - 2]]
-    with pytest.raises(MeshError) as caught:
-        repair_mesh(vertices, np.vstack([faces, fin]), source=SOURCE)
-    message = str(caught.value)
-    assert "\n" not in message and message.startswith(SOURCE)
-    assert "non-manifold" in message and "morphvq[repair]" in message
-    assert "--repair-manifold" in message
+    assert check_mesh(vertices, np.vstack([faces, fin])).n_non_manifold_edges == 1
+    result = repair_mesh(vertices, np.vstack([faces, fin]), source=SOURCE)
+    assert "non_manifold_edges" in _steps(result)
+    report = check_mesh(result.vertices, result.faces)
+    assert report.is_clean
+    assert len(result.faces) == len(faces)
+    assert set(map(frozenset, result.vertex_map[result.faces].tolist())) == set(
+        map(frozenset, faces.tolist())
+    )
+
+
+def test_duplicate_sheet_on_an_edge_keeps_the_oriented_pair():
+    """Three faces on one edge, two of them forming a consistently oriented sheet."""
+    box = trimesh.creation.box()
+    vertices, faces = np.array(box.vertices), np.array(box.faces)
+    a, b = faces[0, 0], faces[0, 1]
+    vertices = np.vstack([vertices, [[0.0, 0.0, 5.0]]])
+    extra = np.array([[a, b, len(vertices) - 1]])  # same direction as face 0: not a partner
+    result = repair_mesh(vertices, np.vstack([faces, extra]), source=SOURCE)
+    report = check_mesh(result.vertices, result.faces)
+    assert report.is_clean and len(result.faces) == 12
 
 
 def test_missing_pymeshfix_names_the_extra(sphere, monkeypatch):

@@ -27,7 +27,7 @@ def specimens():
 
 
 def _estimator(**changes):
-    options = dict(n_basis=20, zoomout_to=50, zoomout_samples=600, local_radius_mm=1.0)
+    options = dict(n_basis=20, zoomout_to=50, zoomout_samples=600, local_radius=0.06)
     options.update(changes)
     return LandmarkTransfer(**options)
 

@@ -42,7 +42,7 @@ def cmd_prepare(args: argparse.Namespace) -> int:
         summary = prepare_folder(
             args.mesh_dir,
             args.work,
-            target_vertices=args.vertices,
+            target_vertices=args.vertices or None,
             settings=settings,
             id_pattern=args.id_pattern,
             repair_manifold=args.repair_manifold,
@@ -225,7 +225,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         args.out,
         truth_dir=args.truth,
         compare_dir=args.compare,
-        target_vertices=args.vertices,
+        target_vertices=args.vertices or None,
         epochs=args.epochs,
         learned=args.descriptors == "learned",
         progress=_say,

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from .. import __version__
+from ..config import DEFAULT_TARGET_VERTICES
 from ..errors import MorphvqError
 
 __all__ = ["main", "build_parser"]
@@ -30,7 +31,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("prepare", help="check, repair, decimate meshes and precompute operators")
     p.add_argument("mesh_dir", type=Path)
     p.add_argument("--work", type=Path, required=True, help="work directory to create or resume")
-    p.add_argument("--vertices", type=int, default=None, help="decimate to this many vertices")
+    p.add_argument(
+        "--vertices",
+        type=int,
+        default=DEFAULT_TARGET_VERTICES,
+        help=f"decimate larger meshes to about this many vertices (default {DEFAULT_TARGET_VERTICES}; "
+        "0 keeps the full resolution)",
+    )
     p.add_argument("--id-pattern", default=None, help="regex whose first group is the specimen id")
     p.add_argument(
         "--repair-manifold", action="store_true", help="full repair with pymeshfix (extra)"
@@ -93,7 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--truth", type=Path, default=None, help="ground truth for the report")
     p.add_argument("--compare", type=Path, default=None)
-    p.add_argument("--vertices", type=int, default=None)
+    p.add_argument(
+        "--vertices",
+        type=int,
+        default=DEFAULT_TARGET_VERTICES,
+        help="decimate larger meshes to about this many vertices (0: full resolution)",
+    )
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--descriptors", choices=("wks", "learned"), default="learned")
 

@@ -41,7 +41,7 @@ def _drop_unreferenced(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
 
 
 def decimate_to_vertices(
-    vertices: np.ndarray, faces: np.ndarray, target_vertices: int
+    vertices: np.ndarray, faces: np.ndarray, target_vertices: int, check: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """Reduce a mesh to about ``target_vertices`` vertices with quadric edge collapse.
 
@@ -56,6 +56,9 @@ def decimate_to_vertices(
     faces : (n_faces, 3) int64
     target_vertices : int
         Wanted vertex count; a mesh already at or below it is returned unchanged.
+    check : bool
+        Raise when the result lost closedness or manifoldness; ``prepare_mesh`` passes False
+        because it repairs the decimated mesh itself.
 
     Returns
     -------
@@ -102,8 +105,11 @@ def decimate_to_vertices(
             new_vertices, new_faces = _drop_unreferenced(
                 *_simplify(vertices, faces, n_faces_wanted)
             )
-    after = check_mesh(new_vertices, new_faces)
-    if (before.is_closed and not after.is_closed) or (before.is_manifold and not after.is_manifold):
+    after = check_mesh(new_vertices, new_faces) if check else before
+    broke = (before.is_closed and not after.is_closed) or (
+        before.is_manifold and not after.is_manifold
+    )
+    if broke:
         raise MeshError(
             f"decimating to {target_vertices} vertices broke the surface (closed "
             f"{before.is_closed}->{after.is_closed}, manifold {before.is_manifold}->"

@@ -151,7 +151,7 @@ def mesh_from_labels(
     logger.info("%s: marching cubes gave %d vertices", where, len(vertices_mm))
 
     repaired = repair_mesh(
-        vertices_mm, faces.astype(np.int64), keep_largest_component=True, source=where
+        vertices_mm, faces.astype(np.int64), min_component_fraction=1.0, source=where
     )
     vertices_mm, faces = repaired.vertices, repaired.faces
     vertices_mm = taubin_smooth(vertices_mm, faces, iterations=smoothing_iterations)

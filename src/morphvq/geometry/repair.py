@@ -31,8 +31,6 @@ __all__ = ["Repair", "RepairResult", "PreparedMesh", "repair_mesh", "prepare_mes
 
 logger = logging.getLogger(__name__)
 
-_MANIFOLD_HINT = "install morphvq[repair] and pass --repair-manifold"
-
 
 @dataclass(frozen=True)
 class Repair:
@@ -166,6 +164,55 @@ def _drop_duplicate_faces(state: _State) -> None:
     )
 
 
+def _resolve_non_manifold_edges(state: _State) -> None:
+    """Keep two faces on every edge used by three or more, dropping the fewest faces.
+
+    Of the faces on such an edge, the kept pair traverses the edge in opposite directions (a
+    consistently oriented sheet) and bends least (largest dot product of the unit normals,
+    i.e. the smoothest continuation); the others are dropped. The holes this leaves are small
+    (one or two triangles wide) and are closed by hole filling afterwards. Permissive and
+    dependency-free, unlike a full remesh: nothing else of the surface moves.
+    """
+    faces = state.faces
+    _, counts, half_edge_to_edge = edge_table(faces)
+    bad = np.flatnonzero(counts > 2)
+    if bad.size == 0:
+        return
+    flat_edge = half_edge_to_edge.reshape(-1)
+    half_edges = np.flatnonzero(np.isin(flat_edge, bad))
+    order = half_edges[np.argsort(flat_edge[half_edges], kind="stable")]
+    edge_of = flat_edge[order]
+    splits = np.flatnonzero(np.diff(edge_of)) + 1
+    corners = state.vertices[faces]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    norms = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = normals / np.where(norms > 0, norms, 1.0)
+    starts = faces.reshape(-1)
+    ends = faces[:, [1, 2, 0]].reshape(-1)
+    drop = np.zeros(len(faces), dtype=bool)
+    for group in np.split(order, splits):
+        face_ids = group // 3
+        forward = starts[group] < ends[group]
+        dots = normals[face_ids] @ normals[face_ids].T
+        # A pair with opposite traversal directions agrees in orientation: prefer it.
+        opposite = forward[:, None] != forward[None, :]
+        score = np.where(opposite, dots, dots - 4.0)
+        np.fill_diagonal(score, -np.inf)
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        others = np.setdiff1d(face_ids, face_ids[[i, j]])
+        drop[others] = True
+    n_dropped = int(np.count_nonzero(drop))
+    area = face_areas(state.vertices, faces)
+    lost = float(area[drop].sum() / max(area.sum(), 1e-300))
+    state.keep_faces(~drop)
+    state.record(
+        "non_manifold_edges",
+        f"{bad.size} edges were used by 3+ faces; dropped {n_dropped} faces ({lost:.3%} of the "
+        "area) so that each keeps the two faces forming the smoothest oriented sheet",
+        n_dropped,
+    )
+
+
 def _split_non_manifold_vertices(state: _State) -> None:
     """Give each extra fan of a pinched vertex its own copy of the vertex."""
     fans = vertex_fans(state.faces, len(state.vertices)).reshape(-1)
@@ -191,20 +238,41 @@ def _split_non_manifold_vertices(state: _State) -> None:
     )
 
 
-def _keep_largest_component(state: _State) -> None:
+def _drop_small_components(state: _State, min_fraction: float) -> None:
+    """Drop fragments below ``min_fraction`` of the area; keep (and warn about) large parts.
+
+    The biggest piece is not always the specimen (a stray scan table or a detached bone can
+    have more area), so no large part is ever removed silently: every component holding at
+    least ``min_fraction`` of the total area is kept, and a warning says so when there are
+    several. Landmarked templates are checked against the kept surface later.
+    """
     n_components, labels = face_components(state.faces, len(state.vertices))
     if n_components <= 1:
         return
     areas = np.bincount(labels, weights=face_areas(state.vertices, state.faces))
-    largest = int(np.argmax(areas))
-    state.keep_faces(labels == largest)
-    lost = 1.0 - areas[largest] / areas.sum()
-    state.record(
-        "small_components",
-        f"kept the largest of {n_components} components; removed {n_components - 1} smaller "
-        f"ones ({lost:.1%} of the area)",
-        n_components - 1,
-    )
+    fractions = areas / areas.sum()
+    keep_component = fractions >= min_fraction
+    keep_component[int(np.argmax(areas))] = True
+    n_dropped = int(np.count_nonzero(~keep_component))
+    if n_dropped:
+        state.keep_faces(keep_component[labels])
+        state.record(
+            "small_components",
+            f"removed {n_dropped} of {n_components} components, each under "
+            f"{min_fraction:.0%} of the area ({fractions[~keep_component].sum():.2%} of the "
+            "area in all)",
+            n_dropped,
+        )
+    n_large = int(np.count_nonzero(keep_component))
+    if n_large > 1:
+        shares = ", ".join(f"{f:.0%}" for f in np.sort(fractions[keep_component])[::-1])
+        state.record(
+            "large_components",
+            f"kept {n_large} large separate pieces ({shares} of the area); check that they all "
+            "belong to the specimen (a stray piece distorts the correspondences)",
+            n_large,
+            level=logging.WARNING,
+        )
 
 
 def _orient_consistently(state: _State) -> None:
@@ -357,14 +425,15 @@ def _run_pymeshfix(state: _State) -> None:
     state.vertex_map = np.where(distance == 0.0, state.vertex_map[nearest], -1)
     n_changed = int(np.count_nonzero(distance != 0.0)) + abs(len(faces) - len(state.faces))
     state.vertices, state.faces = vertices, np.asarray(faces, dtype=np.int64)
-    state.record("pymeshfix", "rebuilt a closed manifold surface with pymeshfix (AGPL)", n_changed)
+    state.record("pymeshfix", "rebuilt a closed manifold surface with pymeshfix (GPL)", n_changed)
 
 
 def repair_mesh(
     vertices: np.ndarray,
     faces: np.ndarray,
     *,
-    keep_largest_component: bool = True,
+    drop_fragments: bool = True,
+    min_component_fraction: float = 0.05,
     fill_holes: bool = True,
     max_hole_edges: int = 100,
     use_pymeshfix: bool = False,
@@ -373,17 +442,21 @@ def repair_mesh(
     """Remove the defects that break operators and topology, recording each change.
 
     Steps, each applied only when needed: drop NaN/inf vertices and their faces, degenerate and
-    duplicate faces; split pinched (non-manifold) vertices; drop unreferenced vertices; keep
-    the largest component by area; make face orientation consistent; fill boundary loops of at
-    most ``max_hole_edges`` edges; reverse inward-facing closed components; optionally rebuild
-    with pymeshfix.
+    duplicate faces; keep two faces on every edge used by three or more; split pinched
+    (non-manifold) vertices; drop unreferenced vertices; drop small fragments (never a large
+    piece); make face orientation consistent; fill boundary loops of at most
+    ``max_hole_edges`` edges; reverse inward-facing closed components; optionally rebuild with
+    pymeshfix (GPL, ``morphvq[repair]``), which the default path does not need.
 
     Parameters
     ----------
     vertices : (n_vertices, 3) float64
     faces : (n_faces, 3) int64
-    keep_largest_component : bool
-        Discard every piece but the one with the largest area.
+    drop_fragments : bool
+        Discard pieces holding less than ``min_component_fraction`` of the area (the largest
+        piece is always kept; several large pieces are kept with a warning).
+    min_component_fraction : float
+        Area share under which a separate piece counts as a fragment.
     fill_holes : bool
         Close small holes; filled loops of more than 3 edges gain one centre vertex each.
     max_hole_edges : int
@@ -400,8 +473,7 @@ def repair_mesh(
     Raises
     ------
     MeshError
-        One line naming ``source``: when fewer than 4 vertices or no faces remain, or when
-        non-manifold edges remain and ``use_pymeshfix`` is False.
+        One line naming ``source``: when fewer than 4 vertices or no faces remain.
 
     Examples
     --------
@@ -426,6 +498,7 @@ def repair_mesh(
 
     _drop_bad_elements(state)
     if len(state.faces):
+        _resolve_non_manifold_edges(state)
         _split_non_manifold_vertices(state)
     n_unused = state.compact()
     if n_unused:
@@ -435,20 +508,17 @@ def repair_mesh(
             f"nothing usable left ({len(state.vertices)} vertices, {len(state.faces)} faces "
             "after removing bad elements); re-export or re-segment the mesh"
         )
-    if keep_largest_component:
-        _keep_largest_component(state)
+    if drop_fragments:
+        _drop_small_components(state, min_component_fraction)
         state.compact()
+    _orient_consistently(state)
     report = check_mesh(state.vertices, state.faces)
-    if report.n_non_manifold_edges and not use_pymeshfix:
-        raise state.fail(
-            f"{report.n_non_manifold_edges} non-manifold edges (used by 3+ faces) remain; "
-            + _MANIFOLD_HINT
-        )
-    if report.n_non_manifold_edges == 0:
-        _orient_consistently(state)
-        if fill_holes and report.n_boundary_loops:
-            _fill_holes(state, max_hole_edges)
+    if fill_holes and report.n_boundary_loops:
+        _fill_holes(state, max_hole_edges)
         report = check_mesh(state.vertices, state.faces)
+        if report.n_non_manifold_vertices:  # a filled hole can pinch where two loops touched
+            _split_non_manifold_vertices(state)
+            report = check_mesh(state.vertices, state.faces)
     if use_pymeshfix and not (report.is_manifold and report.is_closed):
         _run_pymeshfix(state)
         report = check_mesh(state.vertices, state.faces)
@@ -472,7 +542,8 @@ def prepare_mesh(
     faces: np.ndarray,
     *,
     target_vertices: int | None = None,
-    keep_largest_component: bool = True,
+    drop_fragments: bool = True,
+    min_component_fraction: float = 0.05,
     fill_holes: bool = True,
     max_hole_edges: int = 100,
     use_pymeshfix: bool = False,
@@ -486,7 +557,7 @@ def prepare_mesh(
     faces : (n_faces, 3) int64
     target_vertices : int, optional
         Decimate to about this many vertices after repair; None keeps the resolution.
-    keep_largest_component, fill_holes, max_hole_edges, use_pymeshfix, source
+    drop_fragments, fill_holes, max_hole_edges, use_pymeshfix, source
         As in :func:`repair_mesh`.
 
     Returns
@@ -499,31 +570,42 @@ def prepare_mesh(
         One line naming ``source`` when the mesh cannot be made usable.
     """
     report_before = check_mesh(vertices, faces)
-    result = repair_mesh(
-        vertices,
-        faces,
-        keep_largest_component=keep_largest_component,
+    options = dict(
+        drop_fragments=drop_fragments,
+        min_component_fraction=min_component_fraction,
         fill_holes=fill_holes,
         max_hole_edges=max_hole_edges,
-        use_pymeshfix=use_pymeshfix,
         source=source,
     )
+    result = repair_mesh(vertices, faces, use_pymeshfix=use_pymeshfix, **options)
     new_vertices, new_faces, vertex_map = result.vertices, result.faces, result.vertex_map
     repairs = result.repairs
     if target_vertices is not None and len(new_vertices) > target_vertices:
         try:
-            new_vertices, new_faces = decimate_to_vertices(new_vertices, new_faces, target_vertices)
+            decimated = decimate_to_vertices(new_vertices, new_faces, target_vertices, check=False)
         except MeshError as error:
             raise MeshError(f"{source or 'mesh'}: {error}") from error
-        vertex_map = None
         repairs = repairs + (
             Repair(
                 "decimate",
-                f"decimated {len(result.vertices)} -> {len(new_vertices)} vertices",
-                len(result.vertices) - len(new_vertices),
+                f"decimated {len(result.vertices)} -> {len(decimated[0])} vertices",
+                len(result.vertices) - len(decimated[0]),
             ),
         )
         logger.info("%s: %s", source or "mesh", repairs[-1].reason)
+        # Edge collapse can pinch thin walls into non-manifold edges or vertices and leave
+        # slivers; the same repair as above makes the decimated surface valid again.
+        again = repair_mesh(*decimated, use_pymeshfix=False, **options)
+        repairs = repairs + tuple(
+            Repair(f"after_decimate_{r.step}", r.reason, r.count) for r in again.repairs
+        )
+        new_vertices, new_faces, vertex_map = again.vertices, again.faces, None
+        after = check_mesh(new_vertices, new_faces)
+        if not after.is_manifold:
+            raise MeshError(
+                f"{source or 'mesh'}: decimating to {target_vertices} vertices left a "
+                "non-manifold surface even after repair; choose a larger --vertices"
+            )
     return PreparedMesh(
         vertices=new_vertices,
         faces=new_faces,

@@ -176,7 +176,10 @@ def validate_mesh_arrays(
 
 
 def read_mesh(path: str | os.PathLike, validate: bool = True) -> MeshData:
-    """Read a triangle mesh without merging, dropping or reordering any vertex.
+    """Read a triangle mesh without merging, dropping or reordering any vertex (except STL).
+
+    STL has no shared vertices, so its exactly coincident corners are merged
+    (:func:`merge_coincident_vertices`); every other format keeps the file's vertices as they are.
 
     Parameters
     ----------
@@ -219,12 +222,34 @@ def read_mesh(path: str | os.PathLike, validate: bool = True) -> MeshData:
     else:
         vertices, faces = _read_with_vtk(path)
     if extension == ".stl":
+        n_corners = len(vertices)
+        vertices, faces = merge_coincident_vertices(vertices, faces)
         logger.info(
-            "%s: STL stores each triangle separately, so vertices are not shared between faces",
+            "%s: STL stores each triangle's corners separately; merged %d corners into %d "
+            "shared vertices (exactly equal coordinates)",
             path,
+            n_corners,
+            len(vertices),
         )
     validate_mesh_arrays(vertices, faces, path, check_geometry=validate)
     return MeshData(vertices=vertices, faces=faces, source=str(path))
+
+
+def merge_coincident_vertices(
+    vertices: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Share vertices whose coordinates are exactly equal, in order of first appearance.
+
+    STL writes every triangle's three corners on their own, so without this a closed surface
+    reads as a soup of separate triangles. Only bit-identical coordinates are merged (an STL
+    writer repeats the same floats for a shared corner), so distinct vertices never move.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # keep the file's order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return vertices[first[order]], rank[inverse.reshape(-1)][faces]
 
 
 def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> Path:

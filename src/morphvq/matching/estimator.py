@@ -12,6 +12,7 @@ runs one single-threaded process per core, which is the fast way to landmark man
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing as mp
 import os
@@ -34,6 +35,7 @@ from .fmap_solvers import descriptor_coefficients, solve_regularized_fmaps
 from .pointmaps import fmap_to_p2p, nearest_neighbors
 from .quality import orthogonality_error, quality_weights
 from .surface import MeshSurface
+from .symmetry import choose_orientation, find_mirror
 from .transfer import TemplateLandmarks, check_transfer, transfer_landmarks
 from .zoomout import SampledBasis, sample_vertices, zoomout_sampled, zoomout_schedule
 
@@ -54,6 +56,7 @@ class LandmarkPrediction:
     template_names : tuple of str, the T templates
     map_error : (T,) float64, orthogonality error of each final map (NaN if excluded)
     template_flags : (T, L) bool, estimates far from the consensus
+    mirrored : (T,) bool, maps whose left and right were swapped back (see ``symmetry``)
     """
 
     points_mm: np.ndarray
@@ -62,6 +65,7 @@ class LandmarkPrediction:
     template_names: tuple[str, ...]
     map_error: np.ndarray
     template_flags: np.ndarray
+    mirrored: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,7 @@ class _Side:
     samples: SampledBasis
     vertices_mm: np.ndarray
     surface: MeshSurface
+    mirror: np.ndarray | None = None  # (n,) mirror vertex of each vertex; None: not symmetric
 
 
 class LandmarkTransfer:
@@ -119,16 +124,19 @@ class LandmarkTransfer:
     zoomout_step : int
     zoomout_samples : int
         Vertices sampled on each shape for ZoomOut (0: all).
-    transfer : {"vertex", "barycentric", "local_rigid"}
-    local_radius_mm : float
+    transfer : {"vertex", "barycentric", "local_rigid", "local_icp"}
+    local_radius, patch_radius : float
+        Neighbourhood of the local rigid fit and patch of the local ICP, as fractions of the
+        specimen size (the templates' median square root of surface area, ``size_``), so
+        that the same specimens in metres, millimetres or micrometres give the same result.
     max_neighbors : int
         Neighbourhood vertices per landmark used by the local rigid fit.
     combine : {"median", "geometric_median", "trimmed_mean", "weighted_median"}
     n_templates : int
         0 uses every template; otherwise the ones with the least distorted maps.
     outlier_z : float
-    outlier_min_mm : float
-        Template estimates closer than this to the consensus are never flagged.
+    outlier_min : float
+        Template estimates closer than this (fraction of the size) are never flagged.
     random_state : int
     surface : {"auto", "offset", "project", "free"}
         Where estimates end up. "project": on the target surface; "free": wherever the local
@@ -136,9 +144,13 @@ class LandmarkTransfer:
         noise); "offset": projected, then moved along the target normal by the templates'
         median signed offset, so landmarks that experts place just beyond a thin edge or in a
         notch keep that offset while the others stay on the surface; "auto": "offset", except
-        for landmarks whose template offsets vary by more than ``free_offset_spread_mm``
+        for landmarks whose template offsets vary by more than ``free_offset_spread``
         (standard deviation), which are left "free".
-    free_offset_spread_mm : float
+    free_offset_spread : float
+        Fraction of the specimen size.
+    symmetry : {"auto", "off"}
+        "auto": on targets with a mirror symmetry, maps that swap left and right are detected
+        by the template's landmark configuration and mirrored back (:mod:`.symmetry`).
     """
 
     def __init__(
@@ -150,15 +162,17 @@ class LandmarkTransfer:
         zoomout_step: int = 5,
         zoomout_samples: int = 1000,
         transfer: str = "local_icp",
-        local_radius_mm: float = 1.5,
+        local_radius: float = 0.081,
         max_neighbors: int = 32,
         combine: str = "median",
         n_templates: int = 0,
         outlier_z: float = 3.5,
-        outlier_min_mm: float = 0.5,
+        outlier_min: float = 0.027,
         random_state: int = 0,
         surface: str = "auto",
-        free_offset_spread_mm: float = 0.1,
+        free_offset_spread: float = 0.0054,
+        patch_radius: float = 0.054,
+        symmetry: str = "auto",
     ) -> None:
         self.n_basis = n_basis
         self.fmap_lambda = fmap_lambda
@@ -167,15 +181,17 @@ class LandmarkTransfer:
         self.zoomout_step = zoomout_step
         self.zoomout_samples = zoomout_samples
         self.transfer = transfer
-        self.local_radius_mm = local_radius_mm
+        self.local_radius = local_radius
+        self.patch_radius = patch_radius
+        self.symmetry = symmetry
         self.max_neighbors = max_neighbors
         self.combine = combine
         self.n_templates = n_templates
         self.outlier_z = outlier_z
-        self.outlier_min_mm = outlier_min_mm
+        self.outlier_min = outlier_min
         self.random_state = random_state
         self.surface = surface
-        self.free_offset_spread_mm = free_offset_spread_mm
+        self.free_offset_spread = free_offset_spread
 
     @classmethod
     def from_config(cls, config) -> LandmarkTransfer:
@@ -188,15 +204,17 @@ class LandmarkTransfer:
             zoomout_step=config.zoomout_step,
             zoomout_samples=config.zoomout_samples,
             transfer=config.transfer,
-            local_radius_mm=config.local_radius_mm,
+            local_radius=config.local_radius,
+            patch_radius=config.patch_radius,
+            symmetry=config.symmetry,
             max_neighbors=config.max_neighbors,
             combine=config.combine,
             n_templates=config.n_templates,
             outlier_z=config.outlier_z,
-            outlier_min_mm=config.outlier_min_mm,
+            outlier_min=config.outlier_min,
             random_state=config.random_state,
             surface=config.surface,
-            free_offset_spread_mm=config.free_offset_spread_mm,
+            free_offset_spread=config.free_offset_spread,
         )
 
     # ------------------------------------------------------------------ fitting
@@ -206,7 +224,9 @@ class LandmarkTransfer:
     def _sizes(self) -> list[int]:
         return zoomout_schedule(int(self.n_basis), self._k_final(), int(self.zoomout_step))
 
-    def _side(self, operators, vertices_mm, faces, descriptors, seed: int) -> _Side:
+    def _side(
+        self, operators, vertices_mm, faces, descriptors, seed: int, as_target: bool = False
+    ) -> _Side:
         k_final = self._k_final()
         if operators.evecs.shape[1] < k_final:
             raise ValueError(
@@ -224,7 +244,12 @@ class LandmarkTransfer:
             )
         evecs = np.ascontiguousarray(operators.evecs[:, :k_final], dtype=np.float32)
         samples = sample_vertices(len(evecs), int(self.zoomout_samples), seed)
+        mirror = None
+        if as_target and self.symmetry == "auto":
+            found = find_mirror(vertices_mm, random_state=seed)
+            mirror = None if found is None else found.vertex_map
         return _Side(
+            mirror=mirror,
             coefs=descriptor_coefficients(evecs, operators.mass, descriptors, int(self.n_basis)),
             evals=np.asarray(operators.evals[: int(self.n_basis)], dtype=np.float64),
             evecs=evecs,
@@ -278,6 +303,13 @@ class LandmarkTransfer:
         if len(counts) != 1:
             raise ValueError(f"templates have different landmark counts: {sorted(counts)}")
         descriptors = template_descriptors or [None] * n
+        if self.symmetry not in ("auto", "off"):
+            raise ValueError(f"symmetry={self.symmetry!r} is not one of 'auto', 'off'")
+        self.size_ = float(
+            np.median(
+                [_size(v, f) for v, f in zip(template_vertices_mm, template_faces, strict=True)]
+            )
+        )
         self.sides_ = [
             self._side(ops, v, f, d, int(self.random_state) + i)
             for i, (ops, v, f, d) in enumerate(
@@ -292,7 +324,13 @@ class LandmarkTransfer:
         ]
         self.templates_ = [
             TemplateLandmarks.build(
-                v, f, lm.points, self.local_radius_mm, self.max_neighbors, self.random_state
+                v,
+                f,
+                lm.points,
+                self.local_radius * self.size_,
+                self.max_neighbors,
+                self.random_state,
+                patch_radius_mm=self.patch_radius * self.size_,
             )
             for v, f, lm in zip(
                 template_vertices_mm, template_faces, template_landmarks, strict=True
@@ -304,6 +342,14 @@ class LandmarkTransfer:
         self.labels_ = tuple(template_landmarks[0].labels)
         self.n_landmarks_ = counts.pop()
         return self
+
+    def _as_target(self, index: int) -> _Side:
+        """A template's side with what a target needs too (its mirror map)."""
+        side = self.sides_[index]
+        if self.symmetry != "auto" or side.mirror is not None:
+            return side
+        found = find_mirror(side.vertices_mm, random_state=int(self.random_state) + index)
+        return side if found is None else dataclasses.replace(side, mirror=found.vertex_map)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "sides_"):
@@ -330,6 +376,7 @@ class LandmarkTransfer:
             raise ValueError("every template is excluded")
         estimates = np.full((n_all, self.n_landmarks_, 3), np.nan)
         map_error = np.full(n_all, np.nan)
+        mirrored = np.zeros(n_all, dtype=bool)
         for i, fmap in zip(used, self._pair_fmaps(target, used), strict=True):
             template = self.templates_[i]
             k2, k1 = fmap.shape
@@ -337,6 +384,15 @@ class LandmarkTransfer:
             image = nearest_neighbors(
                 rows, target.evecs[:, :k2], target.sqnorm if k2 == target.evecs.shape[1] else None
             )
+            if target.mirror is not None:
+                at_landmarks = image[template.local_index(template.nearest_vertex)]
+                if choose_orientation(
+                    template.landmarks_mm,
+                    target.vertices_mm[at_landmarks],
+                    target.vertices_mm[target.mirror[at_landmarks]],
+                ):
+                    image = target.mirror[image]
+                    mirrored[i] = True
             estimates[i] = transfer_landmarks(
                 template,
                 target.vertices_mm[image],
@@ -363,12 +419,14 @@ class LandmarkTransfer:
             if self.surface == "auto":
                 # Landmarks whose offset from the surface varies between templates are not
                 # "on the surface plus a fixed offset": keep the local fits' own placement.
-                loose = offsets.std(axis=0) > self.free_offset_spread_mm
+                loose = offsets.std(axis=0) > self.free_offset_spread * self.size_
                 if loose.any():
                     free_points, free_spread = combine_estimates(free, self.combine, weights)
                     points[loose] = free_points[loose]
                     spread[loose] = free_spread[loose]
-        flags, _ = estimate_outliers(estimates, points, self.outlier_z, self.outlier_min_mm)
+        flags, _ = estimate_outliers(
+            estimates, points, self.outlier_z, self.outlier_min * self.size_
+        )
         return LandmarkPrediction(
             points_mm=points,
             spread_mm=spread,
@@ -376,6 +434,7 @@ class LandmarkTransfer:
             template_names=self.template_names_,
             map_error=map_error,
             template_flags=flags,
+            mirrored=mirrored,
         )
 
     def predict(
@@ -412,6 +471,7 @@ class LandmarkTransfer:
             target_faces,
             target_descriptors,
             int(self.random_state) + 7919,
+            as_target=True,
         )
         prediction = self._predict_side(side, exclude)
         return prediction if return_details else (prediction.points_mm, prediction.spread_mm)
@@ -489,7 +549,7 @@ class LandmarkTransfer:
         if n < 2:
             raise ValueError("leave-one-out needs at least two templates")
         if n_jobs == 1:
-            predictions = [self._predict_side(self.sides_[t], t) for t in range(n)]
+            predictions = [self._predict_side(self._as_target(t), t) for t in range(n)]
         else:
             chunks = [c for c in np.array_split(np.arange(n), n_jobs) if len(c)]
             saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
@@ -523,8 +583,15 @@ _SURFACES = ("auto", "offset", "project", "free")
 _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def _size(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Square root of the surface area: the length unit of the relative distance settings."""
+    from ..geometry.mesh_check import face_areas
+
+    return float(np.sqrt(np.nansum(face_areas(np.asarray(vertices, float), np.asarray(faces)))))
+
+
 def _leave_out_chunk(estimator: LandmarkTransfer, targets: np.ndarray) -> list[LandmarkPrediction]:
-    return [estimator._predict_side(estimator.sides_[t], int(t)) for t in targets]
+    return [estimator._predict_side(estimator._as_target(t), int(t)) for t in targets]
 
 
 def _predict_target(estimator: LandmarkTransfer, target: tuple) -> LandmarkPrediction:

@@ -28,7 +28,7 @@ from .descriptors import DescriptorSource
 from .evaluate import PREDICTIONS_CSV
 from .workdir import WorkDir
 
-__all__ = ["LandmarkSummary", "landmark_workdir", "load_templates"]
+__all__ = ["LandmarkSummary", "check_templates_on_meshes", "landmark_workdir", "load_templates"]
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +81,67 @@ def load_templates(
     return templates, unpaired
 
 
+# A template whose landmarks lie further than this (fraction of its size, the square root of
+# its surface area) from its own prepared mesh is in another unit, frame or specimen. Expert
+# landmarks lie about 0.005 (mandibles, median) and 0.002 (skulls) of the size off the surface.
+_OFF_MESH_MEDIAN = 0.03
+_OFF_MESH_SINGLE = 0.1
+
+
+def check_templates_on_meshes(
+    templates: dict[str, LandmarkSet], meshes: dict, mesh_frame: str = "LPS"
+) -> None:
+    """Fail before any work when a template's landmarks are not on its own mesh.
+
+    Raises
+    ------
+    LandmarkError
+        Naming the file and the likely cause: another unit (the landmark cloud is about 1000
+        times larger or smaller than the mesh), another frame (RAS vs LPS), or a landmark on a
+        part that ``prepare`` removed.
+    """
+    from scipy.spatial import cKDTree
+
+    from ..geometry.mesh_check import face_areas
+
+    for sid, landmarks in templates.items():
+        mesh = meshes[sid]
+        where = landmarks.source or sid
+        size = float(np.sqrt(np.nansum(face_areas(mesh.vertices, mesh.faces))))
+        tree = cKDTree(mesh.vertices)
+        points = landmarks.to_frame(mesh_frame).points
+        distance, _ = tree.query(points)
+        relative = distance / size
+        if np.median(relative) > _OFF_MESH_MEDIAN:
+            ratio = np.ptp(points, axis=0).max() / max(np.ptp(mesh.vertices, axis=0).max(), 1e-300)
+            other = "RAS" if mesh_frame == "LPS" else "LPS"
+            flipped = np.median(tree.query(points * np.array([-1.0, -1.0, 1.0]))[0]) / size
+            if ratio > 30 or ratio < 1 / 30:
+                cause = (
+                    f"the landmarks span {ratio:.3g} times the mesh's extent: they are in "
+                    "another unit (e.g. mm vs m or um); convert one of them"
+                )
+            elif flipped <= _OFF_MESH_MEDIAN:
+                cause = (
+                    f"with x and y negated they fit: the file says {landmarks.coordinate_system} "
+                    f"but is really in {other}; fix its coordinate system"
+                )
+            else:
+                cause = "they belong to another specimen or frame; check the pairing and export"
+            raise LandmarkError(
+                f"{where}: landmarks lie a median {np.median(distance):.3g} from the prepared "
+                f"mesh of {sid} ({np.median(relative):.1%} of its size); {cause}"
+            )
+        far = np.flatnonzero(relative > _OFF_MESH_SINGLE)
+        if far.size:
+            names = ", ".join(str(landmarks.labels[i]) for i in far[:5])
+            raise LandmarkError(
+                f"{where}: landmark(s) {names} lie {distance[far].max():.3g} from the prepared "
+                f"mesh of {sid}; they were on a part that prepare removed (see "
+                "prepare_report.csv: lower min_component_fraction) or are misplaced"
+            )
+
+
 def landmark_workdir(
     work_dir: str | Path,
     templates_dir: str | Path,
@@ -129,11 +190,28 @@ def landmark_workdir(
             raise LandmarkError("the only template cannot be landmarked from itself")
     reference = templates[template_ids[0]]
     output_frame = reference.coordinate_system
+    meshes = {sid: work.mesh(sid) for sid in template_ids}
+    check_templates_on_meshes(templates, meshes, mesh_frame)
 
     source = DescriptorSource(work, model_path, device=device)
     ids = sorted(set(template_ids) | set(target_ids))
     operators = {sid: work.operators(sid) for sid in ids}
-    meshes = {sid: work.mesh(sid) for sid in ids}
+    meshes.update({sid: work.mesh(sid) for sid in ids if sid not in meshes})
+    needed = max(config.n_fmap_basis, config.zoomout_to)
+    too_small = {sid for sid in ids if operators[sid].evecs.shape[1] < needed}
+    for sid in sorted(too_small):
+        message = (
+            f"{sid}: its operators have {operators[sid].evecs.shape[1]} eigenpairs, the landmark "
+            f"settings need {needed} (mesh too small: re-prepare it at a higher resolution, or "
+            "lower zoomout_to)"
+        )
+        if sid in templates:
+            raise LandmarkError(message)
+        logger.error("%s; skipped", message)
+    skipped = {sid: "too few eigenpairs for the landmark settings" for sid in too_small}
+    target_ids = tuple(t for t in target_ids if t not in too_small)
+    if not target_ids:
+        raise LandmarkError("no target can be landmarked (see the errors above)")
     timings["load_seconds"] = time.perf_counter() - started
     t0 = time.perf_counter()
     descriptors = {sid: source.get(sid, operators[sid]) for sid in ids}
@@ -218,6 +296,8 @@ def landmark_workdir(
         "templates": list(template_ids),
         "targets": list(target_ids),
         "unpaired_templates": list(unpaired),
+        "skipped_targets": skipped,
+        "mirrored_maps": int(sum(int(np.sum(p.mirrored)) for p in predictions)),
         "timings": timings,
     }
     write_text_atomic(out_dir / "run.json", json.dumps(run, indent=1) + "\n")
@@ -259,6 +339,7 @@ def _write_outputs(out_dir, results, spread, landmark_flags, predictions, target
                 templates=np.asarray(predictions[0].template_names),
                 estimates=np.stack([p.estimates for p in predictions]).astype(np.float32),
                 map_error=np.stack([p.map_error for p in predictions]).astype(np.float32),
+                mirrored=np.stack([p.mirrored for p in predictions]),
             )
 
 

@@ -24,7 +24,7 @@ from ..io.meshes import read_mesh, write_mesh
 from ..io.specimens import find_meshes
 from .workdir import SpecimenRecord, WorkDir
 
-__all__ = ["PrepareSummary", "prepare_folder"]
+__all__ = ["PrepareSummary", "minimum_vertices", "prepare_folder"]
 
 logger = logging.getLogger(__name__)
 
@@ -104,7 +104,14 @@ def prepare_folder(
                 source=str(path),
                 use_pymeshfix=repair_manifold,
             )
-            relative = f"meshes/{specimen}.ply"
+            minimum = minimum_vertices(settings)
+            if len(result.vertices) < minimum:
+                raise MeshError(
+                    f"{path}: only {len(result.vertices)} vertices after repair; the spectral "
+                    f"basis ({settings.n_basis} eigenfunctions) needs at least {minimum}. Use "
+                    "a finer mesh (or a smaller ShapeSettings.n_basis)"
+                )
+            relative = f"meshes/{specimen}.ly"
             write_mesh(work.root / relative, result.vertices, result.faces)
             record.mesh = relative
             record.repairs = [asdict(repair) for repair in result.repairs]
@@ -125,6 +132,11 @@ def prepare_folder(
     _write_report(work)
     summary = PrepareSummary(work.root, tuple(prepared), tuple(reused), work.failed())
     return summary
+
+
+def minimum_vertices(settings: ShapeSettings) -> int:
+    """Fewest vertices a mesh needs for the settings' spectral bases (twice the basis size)."""
+    return 2 * max(settings.n_basis, settings.n_complex_basis)
 
 
 def _precompute(work: WorkDir, n_jobs: int | None, progress) -> None:
@@ -174,13 +186,18 @@ def _write_report(work: WorkDir) -> Path:
     header += [f"before_{name}" for name in _REPORT_FIELDS] + [
         f"after_{name}" for name in _REPORT_FIELDS
     ]
-    header += ["repairs", "error"]
+    header += ["area_change_percent", "warnings", "repairs", "error"]
     writer.writerow(header)
     for specimen, record in sorted(work.records.items()):
         row = [specimen, "ok" if record.ok else "failed", record.source]
         row += [record.report_before.get(name, "") for name in _REPORT_FIELDS]
         row += [record.report_after.get(name, "") for name in _REPORT_FIELDS]
+        before, after = record.report_before.get("area"), record.report_after.get("area")
+        change = f"{100.0 * (after / before - 1.0):.3f}" if before and after else ""
+        warnings = [r["reason"] for r in record.repairs if r["step"].endswith("large_components")]
         row += [
+            change,
+            "; ".join(warnings),
             "; ".join(f"{r['step']}: {r['reason']}" for r in record.repairs),
             record.error or "",
         ]
