@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -96,10 +97,13 @@ class LossWeights:
 class TrainConfig:
     """Unsupervised training schedule."""
 
-    epochs: int = 5
+    epochs: int = 3  # measured: benchmarks/RESULTS.md (train30, 10 min on 2 cores)
     batch_shapes: int = 4  # shapes per step; all m(m-1) ordered pairs inside are used
     # 0: ceil(N(N-1) / (m(m-1))) steps, i.e. every ordered pair once per epoch on average
     steps_per_epoch: int = 0
+    # Cap on the steps of an epoch when steps_per_epoch is 0 (0: no cap), so that training
+    # costs the same on 100 or 10,000 shapes; train30 needs 73 steps, below the cap.
+    max_steps_per_epoch: int = 100
     lr_start: float = 2e-4
     lr_end: float = 2e-6
     n_fmap_basis: int = 50  # eigenfunctions used for functional maps
@@ -108,7 +112,7 @@ class TrainConfig:
     resolvent_gamma: float = 0.5
     alpha_start: float = 1.0
     alpha_end: float = 100.0
-    n_soft_samples: int = 2000  # vertices sampled for the soft point maps
+    n_soft_samples: int = 1000  # vertices sampled for the soft point maps (as measured)
     mirror_probability: float = 0.5
     gradient_clip: float = 1.0
     random_state: int = 0
@@ -123,6 +127,9 @@ class TrainConfig:
             raise ConfigError("TrainConfig.epochs must be >= 1 and batch_shapes >= 2")
         if self.steps_per_epoch < 0:
             raise ConfigError("TrainConfig.steps_per_epoch must be >= 0 (0: from the pairs)")
+        for name in ("n_fmap_basis", "n_complex_fmap_basis", "n_soft_samples"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -145,9 +152,13 @@ class LandmarkConfig:
     free_offset_spread: float = 0.0054  # "auto": offsets varying more than this stay free
     combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
     n_templates: int = 30  # keep the 30 least distorted maps per target (0: all templates)
+    preselect: int = 0  # map only this many spectrally closest templates per target (0: all)
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
     outlier_min: float = 0.027  # template estimates closer than this are never flagged
     symmetry: str = "auto"  # "auto": fix left/right-swapped maps on symmetric bones; "off"
+    extrinsic: str = (
+        "auto"  # pose + deform template onto target: "auto" (symmetric bones), "on", "off"
+    )
     n_jobs: int = 0  # worker processes for many targets (0: all cores)
     random_state: int = 0
 
@@ -157,6 +168,14 @@ class LandmarkConfig:
         )
         _check_choice("surface", self.surface, ("auto", "offset", "project", "free"))
         _check_choice("symmetry", self.symmetry, ("auto", "off"))
+        for name in ("n_fmap_basis", "zoomout_step", "max_neighbors"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"LandmarkConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_templates < 0 or self.zoomout_samples < 0 or self.preselect < 0:
+            raise ConfigError(
+                "LandmarkConfig.n_templates, preselect and zoomout_samples must be >= 0 (0: all)"
+            )
+        _check_choice("extrinsic", self.extrinsic, ("auto", "on", "off"))
         for name in ("local_radius", "patch_radius", "free_offset_spread", "outlier_min"):
             value = getattr(self, name)
             if not 0.0 < value < 1.0:
@@ -191,18 +210,47 @@ def config_from_dict(cls: type[T], data: dict[str, Any], source: str = "config")
         raise ConfigError(
             f"{source}: unknown key(s) {unknown} for {cls.__name__}; allowed: {sorted(fields)}"
         )
+    hints = typing.get_type_hints(cls)
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         default = fields[name].default_factory  # type: ignore[misc]
         nested = default() if default is not dataclasses.MISSING else fields[name].default
-        if dataclasses.is_dataclass(nested) and isinstance(value, dict):
+        if dataclasses.is_dataclass(nested):
+            if not isinstance(value, dict):
+                raise ConfigError(
+                    f"{source}: {name} must be a mapping of {type(nested).__name__} keys, "
+                    f"got {value!r}"
+                )
             kwargs[name] = config_from_dict(type(nested), value, f"{source}.{name}")
         else:
-            kwargs[name] = value
+            kwargs[name] = _checked_value(hints.get(name), value, f"{source}: {name}")
     try:
         return cls(**kwargs)
     except TypeError as exc:
         raise ConfigError(f"{source}: {exc}") from exc
+
+
+_TYPE_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
+
+
+def _checked_value(expected: Any, value: Any, where: str) -> Any:
+    """``value`` if it has the field's type (ints stay ints: 2.5 is no epoch count)."""
+    if expected not in _TYPE_WORDS:
+        return value
+    ok = (
+        isinstance(value, bool)
+        if expected is bool
+        else (
+            isinstance(value, int | float) and not isinstance(value, bool)
+            if expected is float
+            else isinstance(value, expected) and not isinstance(value, bool)
+        )
+    )
+    if not ok:
+        raise ConfigError(
+            f"{where} must be {_TYPE_WORDS[expected]}, got {value!r} ({type(value).__name__})"
+        )
+    return float(value) if expected is float else value
 
 
 def load_yaml_config(cls: type[T], path: str | Path) -> T:
@@ -214,5 +262,15 @@ def load_yaml_config(cls: type[T], path: str | Path) -> T:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config ({exc})") from exc
-    data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    try:
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
+        ) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ConfigError(f"{path}: not valid YAML{where}: {problem}") from None
     return config_from_dict(cls, data or {}, str(path))

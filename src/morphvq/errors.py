@@ -14,6 +14,7 @@ __all__ = [
     "CacheError",
     "CheckpointError",
     "NotFittedError",
+    "TrainingError",
 ]
 
 
@@ -43,3 +44,7 @@ class CheckpointError(MorphvqError, ValueError):
 
 class NotFittedError(MorphvqError, RuntimeError):
     """An estimator was used before ``fit``."""
+
+
+class TrainingError(MorphvqError, RuntimeError):
+    """Training cannot go on (non-finite loss); the last checkpoint is kept."""

@@ -129,6 +129,16 @@ class EvaluationResult:
         """(n_specimens,) float64: mean RMSE over the landmarks of each specimen."""
         return self.rmse_mm.mean(axis=1)
 
+    @property
+    def alpaca_per_specimen_mm(self) -> np.ndarray:
+        """ALPACA's figure per specimen: sqrt of the mean squared Euclidean distance."""
+        return np.sqrt(np.nanmean(self.euclidean_mm**2, axis=1))
+
+    @property
+    def alpaca_rmse_mm(self) -> float:
+        """ALPACA's (SlicerMorph's) summary: the per-specimen figure averaged over specimens."""
+        return float(np.nanmean(self.alpaca_per_specimen_mm))
+
     def subset(self, specimen_ids: Sequence[str]) -> EvaluationResult:
         """The same result restricted to ``specimen_ids`` (all must have been scored)."""
         index = {sid: row for row, sid in enumerate(self.specimen_ids)}

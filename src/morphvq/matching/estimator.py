@@ -31,11 +31,12 @@ from .combine import (
     flag_outliers,
     suspicious_template_landmarks,
 )
+from .extrinsic import nonrigid_icp, robust_similarity, similarity_icp
 from .fmap_solvers import descriptor_coefficients, solve_regularized_fmaps
 from .pointmaps import fmap_to_p2p, nearest_neighbors
 from .quality import orthogonality_error, quality_weights
 from .surface import MeshSurface
-from .symmetry import choose_orientation, find_mirror
+from .symmetry import SWITCH_RATIO, choose_orientation, find_mirror
 from .transfer import TemplateLandmarks, check_transfer, transfer_landmarks
 from .zoomout import SampledBasis, sample_vertices, zoomout_sampled, zoomout_schedule
 
@@ -150,7 +151,16 @@ class LandmarkTransfer:
         Fraction of the specimen size.
     symmetry : {"auto", "off"}
         "auto": on targets with a mirror symmetry, maps that swap left and right are detected
-        by the template's landmark configuration and mirrored back (:mod:`.symmetry`).
+        and mirrored back (:mod:`.symmetry`).
+    extrinsic : {"auto", "on", "off"}
+        Pose and deform the template onto the target with the map's correspondences, then
+        read the landmark neighbourhoods' images off the deformed template
+        (:mod:`.extrinsic`). "auto": on bilaterally symmetric bones (where intrinsic maps
+        fail most), off otherwise.
+    preselect : int
+        0 maps every template; otherwise only the ``preselect`` templates whose spectra
+        (unit-area Laplacian eigenvalues) are closest to the target's, so the cost per target
+        is bounded whatever the number of templates.
     """
 
     def __init__(
@@ -173,6 +183,8 @@ class LandmarkTransfer:
         free_offset_spread: float = 0.0054,
         patch_radius: float = 0.054,
         symmetry: str = "auto",
+        extrinsic: str = "auto",
+        preselect: int = 0,
     ) -> None:
         self.n_basis = n_basis
         self.fmap_lambda = fmap_lambda
@@ -184,6 +196,8 @@ class LandmarkTransfer:
         self.local_radius = local_radius
         self.patch_radius = patch_radius
         self.symmetry = symmetry
+        self.extrinsic = extrinsic
+        self.preselect = preselect
         self.max_neighbors = max_neighbors
         self.combine = combine
         self.n_templates = n_templates
@@ -207,6 +221,8 @@ class LandmarkTransfer:
             local_radius=config.local_radius,
             patch_radius=config.patch_radius,
             symmetry=config.symmetry,
+            extrinsic=config.extrinsic,
+            preselect=config.preselect,
             max_neighbors=config.max_neighbors,
             combine=config.combine,
             n_templates=config.n_templates,
@@ -305,6 +321,8 @@ class LandmarkTransfer:
         descriptors = template_descriptors or [None] * n
         if self.symmetry not in ("auto", "off"):
             raise ValueError(f"symmetry={self.symmetry!r} is not one of 'auto', 'off'")
+        if self.extrinsic not in ("auto", "on", "off"):
+            raise ValueError(f"extrinsic={self.extrinsic!r} is not one of 'auto', 'on', 'off'")
         self.size_ = float(
             np.median(
                 [_size(v, f) for v, f in zip(template_vertices_mm, template_faces, strict=True)]
@@ -343,6 +361,41 @@ class LandmarkTransfer:
         self.n_landmarks_ = counts.pop()
         return self
 
+    def _extrinsic_images(
+        self, index: int, target: _Side, fmap: np.ndarray, sqnorm
+    ) -> tuple[np.ndarray, bool]:
+        """Target vertices of the template's query vertices after posing and deforming it."""
+        side, template = self.sides_[index], self.templates_[index]
+        k2, k1 = fmap.shape
+        samples = side.samples.samples
+        images = nearest_neighbors(side.evecs[samples, :k1] @ fmap.T, target.evecs[:, :k2], sqnorm)
+        source = side.vertices_mm[samples]
+        pose, residual = robust_similarity(source, target.vertices_mm[images])
+        mirrored = False
+        if target.mirror is not None:
+            flipped, flipped_residual = robust_similarity(
+                source, target.vertices_mm[target.mirror[images]]
+            )
+            if flipped_residual < SWITCH_RATIO * residual:
+                pose, mirrored = flipped, True
+        tree = target.surface.tree
+        pose = similarity_icp(source, tree, target.vertices_mm, pose)
+        warp = nonrigid_icp(source, tree, target.vertices_mm, pose, size=self.size_)
+        _, image = tree.query(warp.apply(side.vertices_mm[template.query_vertices]))
+        return np.asarray(image, dtype=np.int64), mirrored
+
+    def _spectral_ranking(self, target: _Side, templates: np.ndarray) -> np.ndarray:
+        """Order of ``templates`` by distance of log-spectra to the target's (cheap, O(k))."""
+
+        def log_spectrum(evals: np.ndarray) -> np.ndarray:
+            return np.log(np.maximum(evals[1:], 1e-12))
+
+        reference = log_spectrum(target.evals)
+        distance = [
+            np.mean(np.abs(log_spectrum(self.sides_[i].evals) - reference)) for i in templates
+        ]
+        return np.argsort(distance, kind="stable")
+
     def _as_target(self, index: int) -> _Side:
         """A template's side with what a target needs too (its mirror map)."""
         side = self.sides_[index]
@@ -374,17 +427,24 @@ class LandmarkTransfer:
         used = np.array([i for i in range(n_all) if i not in excluded], dtype=np.int64)
         if used.size == 0:
             raise ValueError("every template is excluded")
+        if 0 < int(self.preselect) < used.size:
+            used = used[self._spectral_ranking(target, used)[: int(self.preselect)]]
         estimates = np.full((n_all, self.n_landmarks_, 3), np.nan)
         map_error = np.full(n_all, np.nan)
         mirrored = np.zeros(n_all, dtype=bool)
+        extrinsic = self.extrinsic == "on" or (
+            self.extrinsic == "auto" and target.mirror is not None
+        )
         for i, fmap in zip(used, self._pair_fmaps(target, used), strict=True):
             template = self.templates_[i]
             k2, k1 = fmap.shape
-            rows = self.sides_[i].evecs[template.query_vertices, :k1] @ fmap.T
-            image = nearest_neighbors(
-                rows, target.evecs[:, :k2], target.sqnorm if k2 == target.evecs.shape[1] else None
-            )
-            if target.mirror is not None:
+            sqnorm = target.sqnorm if k2 == target.evecs.shape[1] else None
+            if extrinsic:
+                image, mirrored[i] = self._extrinsic_images(i, target, fmap, sqnorm)
+            else:
+                rows = self.sides_[i].evecs[template.query_vertices, :k1] @ fmap.T
+                image = nearest_neighbors(rows, target.evecs[:, :k2], sqnorm)
+            if target.mirror is not None and not extrinsic:
                 at_landmarks = image[template.local_index(template.nearest_vertex)]
                 if choose_orientation(
                     template.landmarks_mm,

@@ -20,11 +20,10 @@ from scipy.spatial import cKDTree
 __all__ = ["MirrorMap", "find_mirror", "similarity_residual", "choose_orientation"]
 
 # A reflection whose ICP residual (median distance to the nearest vertex) is under this
-# fraction of the RMS radius counts as a symmetry. Measured at 12k vertices: mouse skulls about
-# 0.02 (vertex spacing dominates), hemi-mandibles about 0.04 (a thin plate mirrored through
-# itself); the landmark test of `choose_orientation` makes the decision, this only skips
-# clearly asymmetric shapes.
-SYMMETRY_TOLERANCE = 0.03
+# fraction of the RMS radius counts as a symmetry. Measured at 12k vertices: the 21 mouse
+# skulls 0.019-0.023, the 103 hemi-mandibles 0.032-0.047 (a thin plate mirrored through
+# itself is nearly, not quite, a symmetry); the threshold sits in the gap.
+SYMMETRY_TOLERANCE = 0.027
 # Mirrored images must fit the template configuration this much better to be used.
 SWITCH_RATIO = 0.7
 

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ..config import ShapeSettings, TrainConfig, config_from_dict, config_to_dict
-from ..errors import CheckpointError, ConfigError
+from ..errors import CheckpointError, ConfigError, TrainingError
 from ..geometry.operators import ShapeOperators
 from .checkpoint import load_checkpoint, save_checkpoint
 from .convert import ShapeTensors, input_features, resolve_device, to_tensors
@@ -158,6 +158,10 @@ class Trainer:
         steps_per_epoch = config.steps_per_epoch or math.ceil(
             n_shapes * (n_shapes - 1) / (m * (m - 1))
         )
+        if config.max_steps_per_epoch and not config.steps_per_epoch:
+            # Shapes are sampled per step, so a cap bounds the cost whatever the number of
+            # shapes (every pair once per epoch is 8 million steps at 10,000 shapes).
+            steps_per_epoch = min(steps_per_epoch, config.max_steps_per_epoch)
         total_steps = steps_per_epoch * config.epochs
         fingerprint = dataset_fingerprint(operators_list)
 
@@ -274,6 +278,13 @@ class Trainer:
             with_complex=weights.complex_orthogonality != 0,
         )
         terms = unsupervised_loss(maps, weights)
+        if not torch.isfinite(terms["total"]):
+            bad = [name for name, value in terms.items() if not torch.isfinite(value)]
+            raise TrainingError(
+                f"training stopped: the loss became non-finite ({', '.join(bad)}); the last "
+                "epoch checkpoint is intact. Lower lr_start, or check the meshes in "
+                "prepare_report.csv for defects"
+            )
         terms["total"].backward()
         if config.gradient_clip > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.gradient_clip)

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..atomic import write_text_atomic
-from ..config import ShapeSettings
+from ..config import DEFAULT_TARGET_VERTICES, ShapeSettings
 from ..errors import MeshError
 from ..geometry.batch import precompute_operators
 from ..geometry.cache import operator_cache_key
@@ -45,7 +45,7 @@ def prepare_folder(
     mesh_dir: str | Path,
     work_dir: str | Path,
     *,
-    target_vertices: int | None = None,
+    target_vertices: int | None = DEFAULT_TARGET_VERTICES,
     settings: ShapeSettings = ShapeSettings(),
     id_pattern: str | None = None,
     repair_manifold: bool = False,
@@ -61,7 +61,7 @@ def prepare_folder(
     work_dir : path
         Created if needed; see :class:`WorkDir` for the layout.
     target_vertices : int, optional
-        Decimate meshes above this vertex count (None keeps the resolution).
+        Decimate meshes above this vertex count (None or 0 keeps the full resolution).
     settings : ShapeSettings
     id_pattern : str, optional
         Regex whose first group is the specimen id (default: file stem minus common suffixes).
@@ -94,13 +94,13 @@ def prepare_folder(
             if progress:
                 progress("reuse", specimen)
             continue
-        record = SpecimenRecord(specimen=specimen, source=str(path), source_sha256=digest)
+        record = SpecimenRecord(specimen=specimen, source=str(path.resolve()), source_sha256=digest)
         try:
             mesh = read_mesh(path, validate=False)
             result = prepare_mesh(
                 mesh.vertices,
                 mesh.faces,
-                target_vertices=target_vertices,
+                target_vertices=target_vertices or None,
                 source=str(path),
                 use_pymeshfix=repair_manifold,
             )
@@ -111,7 +111,7 @@ def prepare_folder(
                     f"basis ({settings.n_basis} eigenfunctions) needs at least {minimum}. Use "
                     "a finer mesh (or a smaller ShapeSettings.n_basis)"
                 )
-            relative = f"meshes/{specimen}.ly"
+            relative = f"meshes/{specimen}.ply"
             write_mesh(work.root / relative, result.vertices, result.faces)
             record.mesh = relative
             record.repairs = [asdict(repair) for repair in result.repairs]
