@@ -80,6 +80,7 @@ def main() -> None:
     parser.add_argument("--name", default="default")
     parser.add_argument("--reuse-model", action="store_true", help="keep a trained model")
     parser.add_argument("--skip-train", action="store_true", help="WKS descriptors only")
+    parser.add_argument("--all", action="store_true", help="also WKS without any mirror check")
     args = parser.parse_args()
     if not (SKULLS / "meshes").is_dir():
         print(f"skull data not found at {SKULLS}; skipping")
@@ -108,9 +109,13 @@ def main() -> None:
     out_root = CACHE / "skull" / args.name
     shutil.rmtree(out_root, ignore_errors=True)
     results, swaps, mirrored, runs = {}, {}, {}, {}
-    for label, model_path in methods:
-        for symmetry in ("auto", "off"):
-            name = label if symmetry == "auto" else f"{label}, no mirror check"
+    variants = [(label, model_path, "auto") for label, model_path in methods]
+    variants.insert(1, (methods[0][0], methods[0][1], "off"))
+    if args.all:
+        variants.append(("WKS", None, "off"))
+    for label, model_path, symmetry in variants:
+        if True:
+            name = label if symmetry == "auto" else f"{label}, intrinsic only (no mirror check)"
             out = out_root / f"{label.lower()}_{symmetry}"
             t0 = time.perf_counter()
             landmark_workdir(

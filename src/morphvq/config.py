@@ -156,9 +156,9 @@ class LandmarkConfig:
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
     outlier_min: float = 0.027  # template estimates closer than this are never flagged
     symmetry: str = "auto"  # "auto": fix left/right-swapped maps on symmetric bones; "off"
-    extrinsic: str = (
-        "auto"  # pose + deform template onto target: "auto" (symmetric bones), "on", "off"
-    )
+    # pose + deform the template onto the target: "auto" (symmetric bones), "on", "off"
+    extrinsic: str = "auto"
+    extrinsic_keep: float = 0.5  # with extrinsic: keep this fraction of best-fitting templates
     n_jobs: int = 0  # worker processes for many targets (0: all cores)
     random_state: int = 0
 
@@ -176,6 +176,10 @@ class LandmarkConfig:
                 "LandmarkConfig.n_templates, preselect and zoomout_samples must be >= 0 (0: all)"
             )
         _check_choice("extrinsic", self.extrinsic, ("auto", "on", "off"))
+        if not 0.0 < self.extrinsic_keep <= 1.0:
+            raise ConfigError(
+                f"LandmarkConfig.extrinsic_keep={self.extrinsic_keep!r} must be in (0, 1]"
+            )
         for name in ("local_radius", "patch_radius", "free_offset_spread", "outlier_min"):
             value = getattr(self, name)
             if not 0.0 < value < 1.0:

@@ -239,3 +239,30 @@ def test_a_few_real_skulls_prepare_and_landmark_untuned(skull_dir, tmp_path):
 
 # Measured (WKS, two templates) plus margin; see benchmarks/RESULTS.md for the 20-template figure.
 SKULL_TWO_TEMPLATE_BOUND_MM = 1.0
+
+
+def test_unreadable_mesh_does_not_stop_prepare_and_exit_code_says_so(
+    tmp_path, specimens, monkeypatch, capsys
+):
+    import morphvq.workflow.prepare as prepare_module
+    from morphvq.cli.main import main
+
+    meshes, _ = _write(tmp_path / "data", specimens[:3])
+    locked = meshes / f"{specimens[1].name}.ply"
+    real = prepare_module._sha256
+
+    def sha256(path):
+        if path == locked:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path)
+
+    monkeypatch.setattr(prepare_module, "_sha256", sha256)
+    code = main(["prepare", str(meshes), "--work", str(tmp_path / "work"), "--jobs", "1", "-q"])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert f"FAILED {specimens[1].name}" in out and "Permission denied" in out
+    assert "fix its permissions" in out
+    assert set(WorkDir(tmp_path / "work").load().specimen_ids()) == {
+        specimens[0].name,
+        specimens[2].name,
+    }

@@ -24,7 +24,10 @@ def _bar(total: int, description: str):
     """A tqdm progress bar on stderr (silent when stderr is not a terminal and CI is set)."""
     from tqdm.auto import tqdm
 
-    with tqdm(total=total, desc=description, unit="step", file=sys.stderr, leave=False) as bar:
+    quiet = logging.getLogger("morphvq").getEffectiveLevel() > logging.INFO
+    with tqdm(
+        total=total, desc=description, unit="step", file=sys.stderr, leave=False, disable=quiet
+    ) as bar:
         yield bar
 
 
@@ -54,7 +57,7 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     for specimen, error in sorted(summary.failed.items()):
         _say(f"  FAILED {specimen}: {error}")
     _say(f"report: {summary.work_dir / 'prepare_report.csv'}")
-    return 1 if summary.failed and ok == 0 else 0
+    return 1 if summary.failed else 0
 
 
 def cmd_mesh_from_labels(args: argparse.Namespace) -> int:
@@ -182,7 +185,7 @@ def cmd_landmark(args: argparse.Namespace) -> int:
         id_pattern=args.id_pattern,
     )
     _print_landmark_summary(summary)
-    return 0
+    return 1 if summary.skipped else 0
 
 
 def _print_landmark_summary(summary) -> None:
@@ -191,6 +194,8 @@ def _print_landmark_summary(summary) -> None:
         f"landmarked {len(summary.targets)} specimens from {len(summary.templates)} templates "
         f"({int(seconds['n_pairs'])} pairs) in {seconds['total_seconds']:.1f} s"
     )
+    for specimen, reason in sorted(summary.skipped.items()):
+        print(f"  SKIPPED {specimen}: {reason}", file=sys.stderr)
     if summary.unpaired_templates:
         _say(
             f"  templates without a prepared mesh (ignored): {', '.join(summary.unpaired_templates)}"
@@ -233,6 +238,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     _print_landmark_summary(summary.landmarks)
     if summary.report_html:
         _say(f"report: {summary.report_html}")
+    return 0
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    import yaml
+
+    cls = {"prepare": ShapeSettings, "train": TrainConfig, "landmark": LandmarkConfig}[args.verb]
+    _say(f"# default {cls.__name__} for `morphvq {args.verb} --config FILE`")
+    _say(yaml.safe_dump(config_to_dict(cls()), sort_keys=False).rstrip())
     return 0
 
 

@@ -18,15 +18,41 @@ from ..errors import MorphvqError
 __all__ = ["main", "build_parser"]
 
 
+EXIT_CODES = (
+    "exit codes: 0 everything done; 1 done, but some specimens failed or were skipped (listed "
+    "on stderr and in the report); 2 usage, configuration or input error (nothing written); "
+    "130 interrupted (re-run the same command to resume)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="morphvq",
         description="Automatic anatomical landmarks on 3D meshes by unsupervised deep functional maps.",
+        epilog=EXIT_CODES,
     )
     parser.add_argument("--version", action="version", version=f"morphvq {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    # -v / -q work before or after the verb: every sub-command inherits them.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "-v", "--verbose", action="count", default=argparse.SUPPRESS, help="more log output"
+    )
+    common.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="warnings and errors only, no progress bars",
+    )
+    add_parser = sub.add_parser
+
+    def add_verb(name: str, **kwargs):
+        return add_parser(name, parents=[common], epilog=EXIT_CODES, **kwargs)
+
+    sub.add_parser = add_verb  # type: ignore[method-assign]
 
     p = sub.add_parser("prepare", help="check, repair, decimate meshes and precompute operators")
     p.add_argument("mesh_dir", type=Path)
@@ -75,7 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("median", "geometric_median", "trimmed_mean", "weighted_median"),
         default=None,
     )
-    p.add_argument("--n-templates", type=int, default=None)
+    p.add_argument(
+        "--n-templates",
+        type=_non_negative_int,
+        default=None,
+        help="keep this many least distorted maps per target (0: all templates)",
+    )
 
     p = sub.add_parser("correspond", help="export dense point-to-point maps between specimens")
     p.add_argument("work_dir", type=Path)
@@ -109,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--descriptors", choices=("wks", "learned"), default="learned")
 
+    p = sub.add_parser("config", help="print a verb's default settings as YAML (for --config)")
+    p.add_argument("verb", choices=("prepare", "train", "landmark"), help="whose settings")
+
     p = sub.add_parser("demo", help="the whole pipeline on generated synthetic specimens")
     p.add_argument("--out", type=Path, default=Path("morphvq-demo"))
     p.add_argument("--specimens", type=int, default=12)
@@ -140,6 +174,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--smoothing", type=int, default=10, help="Taubin smoothing iterations")
     return parser
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
 
 
 def _configure_logging(verbose: int, quiet: bool) -> None:

@@ -156,7 +156,8 @@ class LandmarkTransfer:
         Pose and deform the template onto the target with the map's correspondences, then
         read the landmark neighbourhoods' images off the deformed template
         (:mod:`.extrinsic`). "auto": on bilaterally symmetric bones (where intrinsic maps
-        fail most), off otherwise.
+        fail most), off otherwise. Templates are then ranked by how well the deformed
+        template fits the target, and the best ``extrinsic_keep`` fraction is combined.
     preselect : int
         0 maps every template; otherwise only the ``preselect`` templates whose spectra
         (unit-area Laplacian eigenvalues) are closest to the target's, so the cost per target
@@ -185,6 +186,10 @@ class LandmarkTransfer:
         symmetry: str = "auto",
         extrinsic: str = "auto",
         preselect: int = 0,
+        extrinsic_samples: int = 1000,
+        extrinsic_widths: tuple = (0.2, 0.1, 0.05),
+        rank_by_fit: bool = True,
+        extrinsic_keep: float = 0.5,
     ) -> None:
         self.n_basis = n_basis
         self.fmap_lambda = fmap_lambda
@@ -198,6 +203,10 @@ class LandmarkTransfer:
         self.symmetry = symmetry
         self.extrinsic = extrinsic
         self.preselect = preselect
+        self.extrinsic_samples = extrinsic_samples
+        self.extrinsic_widths = extrinsic_widths
+        self.rank_by_fit = rank_by_fit
+        self.extrinsic_keep = extrinsic_keep
         self.max_neighbors = max_neighbors
         self.combine = combine
         self.n_templates = n_templates
@@ -223,6 +232,7 @@ class LandmarkTransfer:
             symmetry=config.symmetry,
             extrinsic=config.extrinsic,
             preselect=config.preselect,
+            extrinsic_keep=config.extrinsic_keep,
             max_neighbors=config.max_neighbors,
             combine=config.combine,
             n_templates=config.n_templates,
@@ -363,8 +373,12 @@ class LandmarkTransfer:
 
     def _extrinsic_images(
         self, index: int, target: _Side, fmap: np.ndarray, sqnorm
-    ) -> tuple[np.ndarray, bool]:
-        """Target vertices of the template's query vertices after posing and deforming it."""
+    ) -> tuple[np.ndarray, bool, float]:
+        """Target vertices of the template's query vertices after posing and deforming it.
+
+        Also returns the deformed template's fit: mean distance of its samples to the target
+        surface relative to the size, a measure of how well this template explains the target.
+        """
         side, template = self.sides_[index], self.templates_[index]
         k2, k1 = fmap.shape
         samples = side.samples.samples
@@ -380,9 +394,19 @@ class LandmarkTransfer:
                 pose, mirrored = flipped, True
         tree = target.surface.tree
         pose = similarity_icp(source, tree, target.vertices_mm, pose)
-        warp = nonrigid_icp(source, tree, target.vertices_mm, pose, size=self.size_)
+        # The pose uses every sample; the smooth deformation, whose cost is cubic in the
+        # number of centres, a subset of them.
+        warp = nonrigid_icp(
+            source[: int(self.extrinsic_samples)],
+            tree,
+            target.vertices_mm,
+            pose,
+            size=self.size_,
+            widths=tuple(self.extrinsic_widths),
+        )
+        fit = float(np.mean(tree.query(warp.apply(source))[0])) / self.size_
         _, image = tree.query(warp.apply(side.vertices_mm[template.query_vertices]))
-        return np.asarray(image, dtype=np.int64), mirrored
+        return np.asarray(image, dtype=np.int64), mirrored, fit
 
     def _spectral_ranking(self, target: _Side, templates: np.ndarray) -> np.ndarray:
         """Order of ``templates`` by distance of log-spectra to the target's (cheap, O(k))."""
@@ -440,7 +464,7 @@ class LandmarkTransfer:
             k2, k1 = fmap.shape
             sqnorm = target.sqnorm if k2 == target.evecs.shape[1] else None
             if extrinsic:
-                image, mirrored[i] = self._extrinsic_images(i, target, fmap, sqnorm)
+                image, mirrored[i], fit = self._extrinsic_images(i, target, fmap, sqnorm)
             else:
                 rows = self.sides_[i].evecs[template.query_vertices, :k1] @ fmap.T
                 image = nearest_neighbors(rows, target.evecs[:, :k2], sqnorm)
@@ -459,13 +483,17 @@ class LandmarkTransfer:
                 self.transfer,
                 target_tree=target.surface.tree if self.transfer == "local_icp" else None,
             )
-            map_error[i] = orthogonality_error(fmap)
+            # With the extrinsic refinement, the deformed template's fit ranks templates.
+            map_error[i] = fit if extrinsic and self.rank_by_fit else orthogonality_error(fmap)
         free = estimates.copy()  # where the local fits put them, before any projection
         if self.transfer != "vertex" and self.surface != "free":
             flat = estimates[used].reshape(-1, 3)
             estimates[used] = target.surface.project(flat)[0].reshape(len(used), -1, 3)
-        if 0 < int(self.n_templates) < used.size:
-            worst = used[np.argsort(map_error[used])[int(self.n_templates) :]]
+        keep = int(self.n_templates) if int(self.n_templates) > 0 else used.size
+        if extrinsic and self.extrinsic_keep < 1.0:
+            keep = min(keep, max(1, int(round(self.extrinsic_keep * used.size))))
+        if keep < used.size:
+            worst = used[np.argsort(map_error[used])[keep:]]
             estimates[worst] = np.nan
             free[worst] = np.nan
         weights = np.nan_to_num(quality_weights(np.nan_to_num(map_error, nan=np.inf)), nan=0.0)

@@ -6,6 +6,7 @@ Templates that are also targets are landmarked from all the *other* templates
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -43,6 +44,7 @@ class LandmarkSummary:
     suspicious_templates: dict[str, tuple[str, ...]]
     unpaired_templates: tuple[str, ...]
     seconds: dict[str, float]
+    skipped: dict[str, str] = dataclasses.field(default_factory=dict)  # target -> reason
 
 
 def load_templates(
@@ -316,6 +318,7 @@ def landmark_workdir(
         suspicious_named,
         unpaired,
         timings,
+        skipped,
     )
 
 

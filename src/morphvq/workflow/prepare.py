@@ -82,7 +82,17 @@ def prepare_folder(
         raise MeshError(f"{mesh_dir}: no mesh files found (.ply .obj .stl .off .vtk .vtp)")
     prepared, reused = [], []
     for specimen, path in sorted(meshes.items()):
-        digest = _sha256(path)
+        try:
+            digest = _sha256(path)
+        except OSError as exc:
+            # One unreadable file (permissions, a vanished network share) never stops the rest.
+            reason = exc.strerror or type(exc).__name__
+            record = SpecimenRecord(specimen=specimen, source=str(path), source_sha256="")
+            record.error = f"{path}: cannot read the file ({reason}); fix its permissions"
+            logger.error("%s", record.error)
+            work.put(record)
+            prepared.append(specimen)
+            continue
         previous = work.records.get(specimen)
         if (
             previous is not None

@@ -1,0 +1,122 @@
+"""CLI conventions and early, named errors for bad settings (exit codes, -q anywhere, config)."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import pytest
+import yaml
+
+from morphvq.atomic import write_text_atomic
+from morphvq.cli.main import main
+from morphvq.config import (
+    LandmarkConfig,
+    ShapeSettings,
+    TrainConfig,
+    config_from_dict,
+    load_yaml_config,
+)
+from morphvq.errors import ConfigError
+
+
+@pytest.mark.parametrize(
+    "cls, data, words",
+    [
+        (TrainConfig, {"epochs": 2.5}, "epochs must be an integer, got 2.5"),
+        (TrainConfig, {"epochs": "3"}, "epochs must be an integer, got '3'"),
+        (TrainConfig, {"network": {"width": "wide"}}, "network: width must be an integer"),
+        (TrainConfig, {"network": 5}, "network must be a mapping"),
+        (TrainConfig, {"n_fmap_basis": 0}, "n_fmap_basis must be >= 1"),
+        (TrainConfig, {"mirror_probability": "high"}, "mirror_probability must be a number"),
+        (ShapeSettings, {"n_basis": 12.5}, "n_basis must be an integer, got 12.5"),
+        (ShapeSettings, {"n_basis": "abc"}, "n_basis must be an integer, got 'abc'"),
+        (LandmarkConfig, {"n_fmap_basis": 0}, "n_fmap_basis must be >= 1"),
+        (LandmarkConfig, {"local_radius": 1.5}, "fraction of the specimen size"),
+        (LandmarkConfig, {"transfer": 3}, "transfer must be a string"),
+        (LandmarkConfig, {"n_templates": -3}, "must be >= 0"),
+        (LandmarkConfig, {"symmetry": "on"}, "symmetry='on' is not one of"),
+    ],
+)
+def test_wrong_config_values_are_rejected_by_name(cls, data, words):
+    with pytest.raises(ConfigError) as caught:
+        config_from_dict(cls, data, "my.yaml")
+    assert words in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_ints_are_accepted_for_floats_and_stay_typed():
+    config = config_from_dict(TrainConfig, {"lr_start": 1, "epochs": 4})
+    assert config.lr_start == 1.0 and isinstance(config.lr_start, float)
+    assert config.epochs == 4 and isinstance(config.epochs, int)
+
+
+@pytest.mark.parametrize(
+    "name, text, words",
+    [
+        ("bad.yaml", "epochs: [1, 2\nlr_start: 1\n", "not valid YAML (line"),
+        ("bad.json", '{"epochs": 3,,}', "not valid JSON (line 1"),
+    ],
+)
+def test_config_files_with_syntax_errors_name_the_place(tmp_path, name, text, words):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(ConfigError) as caught:
+        load_yaml_config(TrainConfig, path)
+    assert str(path) in str(caught.value) and words in str(caught.value)
+
+
+def test_cli_config_error_exits_2_with_one_line(tmp_path, capsys):
+    path = tmp_path / "train.yaml"
+    path.write_text("epochs: 2.5\n")
+    work = tmp_path / "work"
+    work.mkdir()
+    code = main(["train", str(work), "--model", str(tmp_path / "m.pt"), "--config", str(path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and "epochs must be an integer" in err[0]
+
+
+def test_negative_template_count_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as caught:
+        main(["landmark", "w", "--descriptors", "wks", "--templates", "t", "--out", "o",
+              "--n-templates", "-3"])
+    assert caught.value.code == 2
+    assert "must be 0 or more" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("verb, cls", [("prepare", ShapeSettings), ("train", TrainConfig),
+                                       ("landmark", LandmarkConfig)])
+def test_config_verb_prints_loadable_defaults(verb, cls, tmp_path, capsys):
+    assert main(["config", verb]) == 0
+    path = tmp_path / "defaults.yaml"
+    path.write_text(capsys.readouterr().out)
+    assert load_yaml_config(cls, path) == cls()
+    assert yaml.safe_load(path.read_text())
+
+
+def test_quiet_and_verbose_work_after_the_verb(capsys):
+    assert main(["config", "train", "-q"]) == 0
+    assert main(["-v", "config", "landmark", "-v"]) == 0
+
+
+def test_help_documents_exit_codes(capsys):
+    with pytest.raises(SystemExit):
+        main(["prepare", "--help"])
+    out = capsys.readouterr().out
+    assert "exit codes: 0" in out and "130 interrupted" in out
+
+
+def test_atomic_writes_respect_the_umask(tmp_path):
+    previous = os.umask(0o022)
+    try:
+        import importlib
+
+        import morphvq.atomic as atomic
+
+        importlib.reload(atomic)
+        path = atomic.write_text_atomic(tmp_path / "shared.csv", "a,b\n")
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    finally:
+        os.umask(previous)
+        importlib.reload(atomic)
+    assert write_text_atomic(tmp_path / "x.txt", "x").read_text() == "x"
