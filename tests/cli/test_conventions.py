@@ -78,14 +78,27 @@ def test_cli_config_error_exits_2_with_one_line(tmp_path, capsys):
 
 def test_negative_template_count_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as caught:
-        main(["landmark", "w", "--descriptors", "wks", "--templates", "t", "--out", "o",
-              "--n-templates", "-3"])
+        main(
+            [
+                "landmark",
+                "w",
+                "--descriptors",
+                "wks",
+                "--templates",
+                "t",
+                "--out",
+                "o",
+                "--n-templates",
+                "-3",
+            ]
+        )
     assert caught.value.code == 2
     assert "must be 0 or more" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("verb, cls", [("prepare", ShapeSettings), ("train", TrainConfig),
-                                       ("landmark", LandmarkConfig)])
+@pytest.mark.parametrize(
+    "verb, cls", [("prepare", ShapeSettings), ("train", TrainConfig), ("landmark", LandmarkConfig)]
+)
 def test_config_verb_prints_loadable_defaults(verb, cls, tmp_path, capsys):
     assert main(["config", verb]) == 0
     path = tmp_path / "defaults.yaml"

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -134,12 +132,11 @@ def test_specimen_152_1_matches_the_shipped_mesh_and_landmarks(mandible_dir):
     segmentation = mandible_dir / "segmentations" / "152_1_smooth.nii.gz"
     if not segmentation.is_file():
         pytest.skip(f"{segmentation} not found")
-    start = time.perf_counter()
     volume = read_label_volume(segmentation, scale=0.036)
     vertices, faces = mesh_from_labels(
         volume.labels, volume.affine_lps, target_vertices=12000, source=str(segmentation)
     )
-    elapsed = time.perf_counter() - start
+    # (timing lives in benchmarks, not in unit tests)
     report = check_mesh(vertices, faces)
     assert report.is_closed and report.is_manifold and report.volume > 0
     assert abs(len(vertices) - 12000) <= 600
@@ -167,4 +164,3 @@ def test_specimen_152_1_matches_the_shipped_mesh_and_landmarks(mandible_dir):
     np.testing.assert_allclose(raw * [-0.036, -0.036, 0.036], truth, atol=1e-9)
     landmark_distances = _closest_distances(truth, vertices, faces)
     assert landmark_distances.mean() < 0.05 and landmark_distances.max() < 0.1  # 0.017 / 0.027
-    assert elapsed < 20.0

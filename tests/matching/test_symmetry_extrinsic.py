@@ -103,7 +103,15 @@ def test_icp_and_nonrigid_icp_bring_the_template_onto_the_target():
     start, _ = robust_similarity(template[:50], target[:50])
     pose = similarity_icp(samples, tree, target, start)
     rigid = np.mean(tree.query(pose.apply(samples))[0])
-    warp = nonrigid_icp(samples, tree, target, pose, size=float(np.sqrt(trimesh.Trimesh(target, trimesh.creation.icosphere(subdivisions=4).faces).area)))
+    warp = nonrigid_icp(
+        samples,
+        tree,
+        target,
+        pose,
+        size=float(
+            np.sqrt(trimesh.Trimesh(target, trimesh.creation.icosphere(subdivisions=4).faces).area)
+        ),
+    )
     deformed = np.mean(tree.query(warp.apply(samples))[0])
     assert deformed < rigid
     assert np.all(np.isfinite(warp.apply(template)))
