@@ -122,3 +122,52 @@ def test_surface_modes_place_points_as_documented(specimens):
 def test_unknown_surface_mode_lists_choices(specimens):
     with pytest.raises(ValueError, match="'auto', 'offset', 'project', 'free'"):
         _fit(_estimator(surface="snap"), specimens)
+
+
+def test_extrinsic_refinement_lands_near_truth_and_ranks_templates_by_fit(specimens):
+    items, operators = specimens
+    target = items[4]
+    truth = target.landmarks.points
+    estimator = _fit(_estimator(extrinsic="on", extrinsic_keep=0.5), specimens)
+    prediction = estimator.predict(
+        operators[4], target.vertices, target.faces, exclude=4, return_details=True
+    )
+    error = np.linalg.norm(prediction.points_mm - truth, axis=1).mean()
+    assert error < TOLERANCE_MM, error
+    kept = np.isfinite(prediction.estimates[:, 0, 0])
+    assert kept.sum() == round(0.5 * (N_SPECIMENS - 1))  # the better-fitting half
+    assert np.all(
+        prediction.map_error[kept]
+        <= np.nanmin(
+            prediction.map_error[~kept & np.isfinite(prediction.map_error)], initial=np.inf
+        )
+    )
+
+
+def test_preselect_bounds_the_templates_mapped_per_target(specimens):
+    items, operators = specimens
+    estimator = _fit(_estimator(preselect=2), specimens)
+    prediction = estimator.predict(
+        operators[0], items[0].vertices, items[0].faces, exclude=0, return_details=True
+    )
+    assert np.isfinite(prediction.map_error).sum() == 2
+    assert np.isfinite(prediction.points_mm).all()
+
+
+def test_same_specimens_in_metres_give_the_same_landmarks_up_to_scale(specimens):
+    items, operators = specimens
+    from morphvq.config import ShapeSettings
+    from morphvq.geometry.precompute import compute_operators
+
+    settings = ShapeSettings(n_basis=60, n_complex_basis=4)
+    scaled_ops = [compute_operators(s.vertices * 1e-3, s.faces, settings) for s in items]
+    metres = _estimator().fit(
+        scaled_ops,
+        [s.vertices * 1e-3 for s in items],
+        [s.faces for s in items],
+        [s.landmarks.with_points(s.landmarks.points * 1e-3) for s in items],
+    )
+    millimetres = _fit(_estimator(), specimens)
+    a, _ = millimetres.predict(operators[1], items[1].vertices, items[1].faces, exclude=1)
+    b, _ = metres.predict(scaled_ops[1], items[1].vertices * 1e-3, items[1].faces, exclude=1)
+    np.testing.assert_allclose(b * 1e3, a, atol=1e-3)
