@@ -13,15 +13,9 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..matching.symmetry import rigid_fit
+
 __all__ = ["bilateral_partners", "swapped_landmarks"]
-
-
-def _proper_fit(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    u, _, vt = np.linalg.svd((source - mu_s).T @ (target - mu_t))
-    d = np.sign(np.linalg.det(u @ vt))
-    rotation = (u * np.array([1.0, 1.0, d])) @ vt
-    return rotation, mu_t - mu_s @ rotation
 
 
 def _partners_of(points: np.ndarray, iterations: int = 30) -> tuple[np.ndarray, float]:
@@ -32,7 +26,7 @@ def _partners_of(points: np.ndarray, iterations: int = 30) -> tuple[np.ndarray, 
         moved = centred @ (np.eye(3) - 2.0 * np.outer(normal, normal))
         for _ in range(iterations):
             _, nearest = tree.query(moved)
-            rotation, shift = _proper_fit(moved, centred[nearest])
+            rotation, shift = rigid_fit(moved, centred[nearest])
             moved = moved @ rotation + shift
         distance, nearest = tree.query(moved)
         if best is None or np.median(distance) < best[1]:

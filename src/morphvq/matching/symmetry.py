@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["MirrorMap", "find_mirror", "similarity_residual", "choose_orientation"]
+__all__ = ["MirrorMap", "find_mirror", "rigid_fit", "similarity_residual", "choose_orientation"]
 
 # A reflection whose ICP residual (median distance to the nearest vertex) is under this
 # fraction of the RMS radius counts as a symmetry. Measured at 12k vertices: the 21 mouse
@@ -44,7 +44,7 @@ class MirrorMap:
     residual: float
 
 
-def _rigid_fit(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rigid_fit(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares proper rotation and translation taking ``source`` onto ``target``."""
     mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
     u, _, vt = np.linalg.svd((source - mu_s).T @ (target - mu_t))
@@ -90,7 +90,7 @@ def find_mirror(
     def icp(samples: np.ndarray, transform: tuple, steps: int) -> tuple[float, tuple]:
         for _ in range(steps):
             _, nearest = tree.query(samples @ transform[0] + transform[1])
-            rotation, shift = _rigid_fit(samples @ transform[0] + transform[1], centred[nearest])
+            rotation, shift = rigid_fit(samples @ transform[0] + transform[1], centred[nearest])
             transform = (transform[0] @ rotation, transform[1] @ rotation + shift)
         distance, _ = tree.query(samples @ transform[0] + transform[1])
         return float(np.median(distance)) / radius, transform
