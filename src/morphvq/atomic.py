@@ -11,7 +11,13 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_bytes_atomic", "write_text_atomic"]
+__all__ = [
+    "atomic_path",
+    "ensure_writable_file",
+    "ensure_writable_folder",
+    "write_bytes_atomic",
+    "write_text_atomic",
+]
 
 
 @contextlib.contextmanager
@@ -63,3 +69,43 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
 def write_text_atomic(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> Path:
     """Write ``text`` to ``path`` atomically and return the path."""
     return write_bytes_atomic(path, text.encode(encoding))
+
+
+def ensure_writable_folder(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """Create ``path`` if needed and prove it writable, before any long work starts.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the path: it is a file, lies below a file, or cannot be written.
+    """
+    from .errors import ConfigError
+
+    folder = Path(path)
+    for parent in (folder, *folder.parents):
+        if parent.exists() and not parent.is_dir():
+            raise ConfigError(
+                f"{folder}: the {what} cannot be created, {parent} is a file; choose another path"
+            )
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        reason = error.strerror or type(error).__name__
+        raise ConfigError(
+            f"{folder}: the {what} is not writable ({reason}); choose a folder you can write to"
+        ) from None
+    return folder
+
+
+def ensure_writable_file(path: str | os.PathLike, what: str = "output file") -> Path:
+    """Like :func:`ensure_writable_folder` for a file to be written: not a folder, folder ok."""
+    from .errors import ConfigError
+
+    target = Path(path)
+    if target.is_dir():
+        raise ConfigError(f"{target}: the {what} is a folder; give a file name such as model.pt")
+    ensure_writable_folder(target.parent, f"folder of the {what}")
+    return target

@@ -133,3 +133,28 @@ def test_atomic_writes_respect_the_umask(tmp_path):
         os.umask(previous)
         importlib.reload(atomic)
     assert write_text_atomic(tmp_path / "x.txt", "x").read_text() == "x"
+
+
+def test_outputs_that_cannot_be_written_fail_before_any_work(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    work = tmp_path / "work"
+    work.mkdir()
+    code = main(["prepare", str(tmp_path), "--work", str(blocker / "work")])
+    err = capsys.readouterr().err
+    assert code == 2 and "is a file" in err and str(blocker) in err
+    code = main(["train", str(work), "--model", str(tmp_path)])
+    assert code == 2 and "is a folder" in capsys.readouterr().err
+
+
+def test_model_that_is_a_folder_or_not_a_model_is_named(tmp_path):
+    from morphvq.errors import CheckpointError
+    from morphvq.nn.checkpoint import load_checkpoint
+
+    with pytest.raises(CheckpointError, match="is a folder"):
+        load_checkpoint(tmp_path)
+    junk = tmp_path / "model.pt"
+    junk.write_bytes(b"not a model at all")
+    with pytest.raises(CheckpointError) as caught:
+        load_checkpoint(junk)
+    assert "weights_only" not in str(caught.value) and str(junk) in str(caught.value)

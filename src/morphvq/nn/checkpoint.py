@@ -69,6 +69,8 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         payload does not match its SHA-256 digest (corrupt or edited).
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder; pass the model file (.pt) inside it")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
@@ -76,7 +78,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, ValueError) as exc:
         raise CheckpointError(
             f"{path}: not a readable morphvq checkpoint ({type(exc).__name__}: "
-            f"{str(exc).splitlines()[0] if str(exc) else ''}); train a model with "
+            f"{_safe_reason(exc)}); train a model with "
             "`morphvq train` or pass the right file"
         ) from exc
     if not isinstance(record, dict) or record.get("format") != CHECKPOINT_FORMAT:
@@ -109,3 +111,9 @@ def _check_plain(data: bytes, what: str) -> None:
         torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise CheckpointError(f"{what} holds non-plain objects: {exc}") from exc
+
+
+def _safe_reason(error: Exception) -> str:
+    """First line of torch's message, without its advice to load unsafely (never follow it)."""
+    text = str(error).splitlines()[0] if str(error) else ""
+    return text.split("weights_only")[0].rstrip(" .,;(") if "weights_only" in text else text

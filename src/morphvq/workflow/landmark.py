@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path, write_text_atomic
+from ..atomic import atomic_path, ensure_writable_folder, write_text_atomic
 from ..config import LandmarkConfig, config_to_dict
 from ..errors import ConfigError, LandmarkError
 from ..io.landmark_tables import write_landmark_csv, write_morphologika, write_tps
@@ -179,6 +179,7 @@ def landmark_workdir(
     work = WorkDir(work_dir).load()
     out_dir = Path(out_dir)
     templates, unpaired = load_templates(work, templates_dir, id_pattern)
+    ensure_writable_folder(out_dir, "output folder (--out)")
     template_ids = tuple(templates)
     target_ids = tuple(targets) if targets else tuple(work.specimen_ids())
     unknown = sorted(set(target_ids) - set(work.specimen_ids()))

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from ..atomic import write_text_atomic
+from ..atomic import ensure_writable_folder, write_text_atomic
 from ..config import DEFAULT_TARGET_VERTICES, ShapeSettings
 from ..errors import MeshError
 from ..geometry.batch import precompute_operators
@@ -75,6 +75,7 @@ def prepare_folder(
     -------
     PrepareSummary
     """
+    ensure_writable_folder(work_dir, "work folder (--work)")
     work = WorkDir(work_dir)
     work.initialise(settings, target_vertices)
     meshes = find_meshes(mesh_dir, pattern=id_pattern)

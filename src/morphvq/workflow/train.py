@@ -6,6 +6,7 @@ import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ..atomic import ensure_writable_file
 from ..config import TrainConfig
 from ..errors import ConfigError
 from ..nn.trainer import TrainProgress, TrainResult, train_model
@@ -36,6 +37,7 @@ def train_workdir(
     The model file carries the network and training configs and the work directory's
     ``ShapeSettings``, so ``landmark`` can check that it is applied to matching operators.
     """
+    ensure_writable_file(model_path, "model file (--model)")
     work = WorkDir(work_dir).load()
     ids = list(specimens) if specimens else work.specimen_ids()
     missing = sorted(set(ids) - set(work.specimen_ids()))
