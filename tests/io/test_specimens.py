@@ -96,3 +96,25 @@ def test_real_folder_pairing(mandible_dir):
     assert pairing.landmarks_only == {}
     malpaca = pair_specimens(meshes, find_landmark_files(test103 / "malpaca"))
     assert malpaca.paired.keys() == pairing.paired.keys()
+
+
+def test_every_skipped_entry_is_said_with_its_reason(tmp_path, caplog):
+    import logging
+    import os
+
+    from morphvq.io.specimens import find_meshes
+
+    (tmp_path / "a.ply").write_text("ply")
+    (tmp_path / "scene.glb").write_bytes(b"glTF")
+    os.symlink(tmp_path / "missing.ply", tmp_path / "broken.ply")
+    os.symlink(tmp_path / "loop2.ply", tmp_path / "loop1.ply")
+    os.symlink(tmp_path / "loop1.ply", tmp_path / "loop2.ply")
+    os.mkfifo(tmp_path / "pipe.ply")
+    with caplog.at_level(logging.WARNING):
+        found = find_meshes(tmp_path)
+    assert list(found) == ["a"]
+    text = "\n".join(caplog.messages)
+    assert "scene.glb: skipped, not a mesh file" in text
+    assert "broken.ply: skipped, a broken symbolic link" in text
+    assert "loop1.ply: skipped" in text and "loop2.ply: skipped" in text
+    assert "pipe.ply: skipped, not a regular file" in text

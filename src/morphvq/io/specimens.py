@@ -8,6 +8,7 @@ the user thinks.
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 from dataclasses import dataclass, field
@@ -24,6 +25,8 @@ __all__ = [
     "pair_specimens",
     "specimen_id",
 ]
+
+logger = logging.getLogger(__name__)
 
 LANDMARK_EXTENSIONS: tuple[str, ...] = (".fcsv", ".mrk.json", ".json")
 
@@ -119,6 +122,22 @@ def _has_extension(path: Path, extensions: tuple[str, ...]) -> bool:
     return any(lowered.endswith(extension) for extension in extensions)
 
 
+def _skip_reason(path: Path, extensions: tuple[str, ...], kind: str) -> str | None:
+    """Why a folder entry is not an input (None when it is one); every skip is said aloud."""
+    try:
+        if path.is_symlink() and not path.exists():
+            return "a broken symbolic link (or a link loop)"
+        if path.is_dir():
+            return "folder"
+        if not path.is_file():
+            return "not a regular file (a pipe, socket or device)"
+    except OSError as error:  # e.g. a symlink loop: ELOOP
+        return f"cannot be inspected ({error.strerror or type(error).__name__})"
+    if not _has_extension(path, extensions):
+        return f"not a {kind} file (extension not one of {', '.join(extensions)})"
+    return None
+
+
 def _collect(
     folder: str | os.PathLike,
     extensions: tuple[str, ...],
@@ -132,7 +151,12 @@ def _collect(
     found: dict[str, Path] = {}
     for path in sorted(folder.iterdir()):
         # Hidden names include the temporary files of interrupted atomic writes.
-        if path.name.startswith(".") or not path.is_file() or not _has_extension(path, extensions):
+        if path.name.startswith("."):
+            continue
+        reason = _skip_reason(path, extensions, kind)
+        if reason:
+            if reason != "folder":
+                logger.warning("%s: skipped, %s", path, reason)
             continue
         identifier = specimen_id(path, pattern)
         if identifier in found:
