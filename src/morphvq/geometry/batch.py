@@ -14,6 +14,7 @@ import numpy as np
 
 from ..config import ShapeSettings
 from ..errors import MeshError
+from ..parallel import worker_initializer
 from .cache import OperatorCache, operator_cache_key
 
 __all__ = ["PrecomputeOutcome", "precompute_operators"]
@@ -80,7 +81,7 @@ def precompute_operators(
                 progress(outcome)
         return outcomes
     # Each worker runs single-threaded BLAS so n_jobs processes do not oversubscribe cores.
-    with ProcessPoolExecutor(max_workers=n_jobs, initializer=_single_thread_worker) as pool:
+    with ProcessPoolExecutor(max_workers=n_jobs, initializer=worker_initializer) as pool:
         futures = [
             pool.submit(_precompute_one, str(cache_dir), name, vertices, faces, settings)
             for name, vertices, faces in meshes
@@ -91,11 +92,3 @@ def precompute_operators(
             if progress:
                 progress(outcome)
     return outcomes
-
-
-def _single_thread_worker() -> None:
-    """Limit BLAS/OpenMP to one thread per worker: oversubscribed BLAS threads on small
-    dense products were measured 10-30x slower than one thread per process here."""
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import NotFittedError
+from ..parallel import worker_initializer
 from .combine import (
     _check_method,
     combine_estimates,
@@ -586,7 +587,9 @@ class LandmarkTransfer:
         os.environ.update({k: "1" for k in _THREAD_VARIABLES})
         try:
             try:
-                with ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn")) as pool:
+                with ProcessPoolExecutor(
+                    len(chunks), mp_context=mp.get_context("spawn"), initializer=worker_initializer
+                ) as pool:
                     parts = pool.map(
                         _predict_chunk,
                         [self] * len(chunks),
@@ -643,7 +646,9 @@ class LandmarkTransfer:
             saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
             os.environ.update({k: "1" for k in _THREAD_VARIABLES})
             try:
-                with ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn")) as pool:
+                with ProcessPoolExecutor(
+                    len(chunks), mp_context=mp.get_context("spawn"), initializer=worker_initializer
+                ) as pool:
                     parts = pool.map(_leave_out_chunk, [self] * len(chunks), chunks)
                     predictions = [p for part in parts for p in part]
             finally:
