@@ -179,7 +179,6 @@ def landmark_workdir(
     work = WorkDir(work_dir).load()
     out_dir = Path(out_dir)
     templates, unpaired = load_templates(work, templates_dir, id_pattern)
-    ensure_writable_folder(out_dir, "output folder (--out)")
     template_ids = tuple(templates)
     target_ids = tuple(targets) if targets else tuple(work.specimen_ids())
     unknown = sorted(set(target_ids) - set(work.specimen_ids()))
@@ -195,6 +194,7 @@ def landmark_workdir(
     output_frame = reference.coordinate_system
     meshes = {sid: work.mesh(sid) for sid in template_ids}
     check_templates_on_meshes(templates, meshes, mesh_frame)
+    ensure_writable_folder(out_dir, "output folder (--out)")
 
     source = DescriptorSource(work, model_path, device=device)
     ids = sorted(set(template_ids) | set(target_ids))
