@@ -209,7 +209,7 @@ def test_prepare_reports_broken_mesh_and_continues(dataset, tmp_path, capsys):
     write_mesh(meshes / "tiny_Model.obj", good.vertices[:3], np.array([[0, 1, 2]]))
     code = main(["prepare", str(meshes), "--work", str(tmp_path / "work"), "--jobs", "1"])
     output = capsys.readouterr().out
-    assert code == 0
+    assert code == 1  # done, but some specimens failed
     assert "prepared 2 specimens" in output
     assert "FAILED truncated" in output and "FAILED tiny" in output
     failed_lines = [line for line in output.splitlines() if "FAILED" in line]
