@@ -114,27 +114,26 @@ def main() -> None:
     if args.all:
         variants.append(("WKS", None, "off"))
     for label, model_path, symmetry in variants:
-        if True:
-            name = label if symmetry == "auto" else f"{label}, intrinsic only (no mirror check)"
-            out = out_root / f"{label.lower()}_{symmetry}"
-            t0 = time.perf_counter()
-            landmark_workdir(
-                work_dir,
-                truth_dir,
-                out,
-                model_path=model_path,
-                config=LandmarkConfig(symmetry=symmetry),
-            )
-            runs[name] = time.perf_counter() - t0
-            report = evaluate_folder(out, truth_dir, out / "report", method_name=name)
-            result = report.results[name]
-            results[name] = result
-            predicted = load_predictions(out)
-            ids = list(result.specimen_ids)
-            p = np.stack([predicted[s].points for s in ids])
-            t = np.stack([truth[s].points for s in ids])
-            swaps[name] = int(swapped_landmarks(p, t, partner).sum())
-            mirrored[name] = json.loads((out / "run.json").read_text())["mirrored_maps"]
+        name = label if symmetry == "auto" else f"{label}, intrinsic only (no mirror check)"
+        out = out_root / f"{label.lower()}_{symmetry}"
+        t0 = time.perf_counter()
+        landmark_workdir(
+            work_dir,
+            truth_dir,
+            out,
+            model_path=model_path,
+            config=LandmarkConfig(symmetry=symmetry),
+        )
+        runs[name] = time.perf_counter() - t0
+        report = evaluate_folder(out, truth_dir, out / "report", method_name=name)
+        result = report.results[name]
+        results[name] = result
+        predicted = load_predictions(out)
+        ids = list(result.specimen_ids)
+        p = np.stack([predicted[s].points for s in ids])
+        t = np.stack([truth[s].points for s in ids])
+        swaps[name] = int(swapped_landmarks(p, t, partner).sum())
+        mirrored[name] = json.loads((out / "run.json").read_text())["mirrored_maps"]
     seconds["landmark"] = runs[methods[0][0]]
     default = methods[0][0]
     ours = results[default]

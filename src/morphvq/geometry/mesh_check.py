@@ -151,6 +151,11 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.sqrt(np.einsum("fi,fi->f", cross, cross))
 
 
+def specimen_size(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Square root of the surface area: the length unit of every relative distance setting."""
+    return float(np.sqrt(np.nansum(face_areas(np.asarray(vertices, float), np.asarray(faces)))))
+
+
 def degenerate_face_mask(
     vertices: np.ndarray, faces: np.ndarray, areas: np.ndarray | None = None
 ) -> np.ndarray:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import NotFittedError
+from ..geometry.mesh_check import specimen_size
 from ..parallel import worker_initializer
 from .combine import (
     _check_method,
@@ -336,7 +337,10 @@ class LandmarkTransfer:
             raise ValueError(f"extrinsic={self.extrinsic!r} is not one of 'auto', 'on', 'off'")
         self.size_ = float(
             np.median(
-                [_size(v, f) for v, f in zip(template_vertices_mm, template_faces, strict=True)]
+                [
+                    specimen_size(v, f)
+                    for v, f in zip(template_vertices_mm, template_faces, strict=True)
+                ]
             )
         )
         self.sides_ = [
@@ -674,13 +678,6 @@ class LandmarkTransfer:
 
 _SURFACES = ("auto", "offset", "project", "free")
 _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _size(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Square root of the surface area: the length unit of the relative distance settings."""
-    from ..geometry.mesh_check import face_areas
-
-    return float(np.sqrt(np.nansum(face_areas(np.asarray(vertices, float), np.asarray(faces)))))
 
 
 def _leave_out_chunk(estimator: LandmarkTransfer, targets: np.ndarray) -> list[LandmarkPrediction]:

@@ -104,12 +104,12 @@ def check_templates_on_meshes(
     """
     from scipy.spatial import cKDTree
 
-    from ..geometry.mesh_check import face_areas
+    from ..geometry.mesh_check import specimen_size
 
     for sid, landmarks in templates.items():
         mesh = meshes[sid]
         where = landmarks.source or sid
-        size = float(np.sqrt(np.nansum(face_areas(mesh.vertices, mesh.faces))))
+        size = specimen_size(mesh.vertices, mesh.faces)
         tree = cKDTree(mesh.vertices)
         points = landmarks.to_frame(mesh_frame).points
         distance, _ = tree.query(points)
