@@ -14,15 +14,32 @@ import json
 import time
 
 import numpy as np
-from _common import RESULTS_DIR, commit, require_data
+from _common import RESULTS_DIR, ROOT, commit, require_data
 from _workdirs import prepared
 
 from morphvq.config import LandmarkConfig, config_from_dict, config_to_dict
 from morphvq.evaluation.metrics import landmark_rmse
-from morphvq.matching.estimator import LandmarkTransfer
-from morphvq.workflow.descriptors import DescriptorSource
-from morphvq.workflow.landmark import load_templates
+from morphvq.io.specimens import find_landmark_files
+from morphvq.workflow.evaluate import load_predictions
+from morphvq.workflow.landmark import landmark_workdir
 from morphvq.workflow.workdir import WorkDir
+
+_WORDS = {
+    "auto",
+    "offset",
+    "project",
+    "free",
+    "local_rigid",
+    "local_icp",
+    "vertex",
+    "barycentric",
+    "median",
+    "geometric_median",
+    "trimmed_mean",
+    "weighted_median",
+    "on",
+    "off",
+}
 
 
 def main() -> None:
@@ -32,67 +49,38 @@ def main() -> None:
     parser.add_argument("configs", nargs="+")
     args = parser.parse_args()
     data = require_data()
+    truth_dir = data / "test103" / "landmarks"
     work = WorkDir(prepared("test103", data / "test103" / "meshes")).load()
-    templates, _ = load_templates(work, data / "test103" / "landmarks")
-    ids = list(templates)
-    operators = [work.operators(i) for i in ids]
-    meshes = [work.mesh(i) for i in ids]
-    source = DescriptorSource(work, args.model)
-    descriptors = [source.get(i, op) for i, op in zip(ids, operators, strict=True)]
-    chosen = list(range(0, len(ids), args.every))
+    truth_files = find_landmark_files(truth_dir)
+    ids = sorted(set(truth_files) & set(work.specimen_ids()))
+    chosen = ids[:: args.every]
+    from morphvq.io.landmarks import read_landmarks
+
+    truth = {sid: read_landmarks(truth_files[sid]) for sid in chosen}
     for spec in args.configs:
         name, _, body = spec.partition("=")
         overrides = {}
         for item in filter(None, body.split(",")):
             key, _, raw = item.partition(":")
-            overrides[key] = (
-                json.loads(raw)
-                if raw
-                not in (
-                    "auto",
-                    "offset",
-                    "project",
-                    "free",
-                    "local_rigid",
-                    "local_icp",
-                    "vertex",
-                    "barycentric",
-                    "median",
-                    "geometric_median",
-                    "trimmed_mean",
-                    "weighted_median",
-                )
-                else raw
-            )
+            overrides[key] = raw if raw in _WORDS else json.loads(raw)
         config = config_from_dict(LandmarkConfig, {**config_to_dict(LandmarkConfig()), **overrides})
+        out = ROOT / "benchmarks" / "cache" / "sweep_landmarks" / name
         started = time.perf_counter()
-        estimator = LandmarkTransfer.from_config(config).fit(
-            operators,
-            [m.vertices for m in meshes],
-            [m.faces for m in meshes],
-            [templates[i] for i in ids],
-            descriptors,
+        summary = landmark_workdir(
+            work.root, truth_dir, out, model_path=args.model, config=config, targets=chosen
         )
-        jobs = [
-            (operators[t], meshes[t].vertices, meshes[t].faces, descriptors[t], t) for t in chosen
-        ]
-        predictions = estimator.predict_many(jobs, n_jobs=2)
         seconds = time.perf_counter() - started
-        rmse = np.array(
-            [
-                landmark_rmse(p.points_mm, templates[ids[t]].points)
-                for p, t in zip(predictions, chosen, strict=True)
-            ]
-        )
+        predicted = load_predictions(out)
+        rmse = np.array([landmark_rmse(predicted[t].points, truth[t].points) for t in chosen])
         row = {
             "name": name,
             "overrides": overrides,
-            "descriptors": source.name,
+            "descriptors": "wks" if args.model is None else str(args.model),
             "n_targets": len(chosen),
             "mean_rmse_mm": float(rmse.mean()),
             "per_landmark_rmse_mm": rmse.mean(0).round(4).tolist(),
             "seconds": seconds,
-            "seconds_per_pair": seconds / (len(chosen) * (len(ids) - 1)),
+            "seconds_per_pair": seconds / max(1.0, summary.seconds["n_pairs"]),
             "commit": commit(),
         }
         with open(RESULTS_DIR / "sweep_landmarks.jsonl", "a") as handle:

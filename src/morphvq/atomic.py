@@ -14,6 +14,7 @@ from pathlib import Path
 __all__ = [
     "atomic_path",
     "ensure_writable_file",
+    "folder_lock",
     "ensure_writable_folder",
     "write_bytes_atomic",
     "write_text_atomic",
@@ -109,3 +110,43 @@ def ensure_writable_file(path: str | os.PathLike, what: str = "output file") -> 
         raise ConfigError(f"{target}: the {what} is a folder; give a file name such as model.pt")
     ensure_writable_folder(target.parent, f"folder of the {what}")
     return target
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike, what: str = "output folder"):
+    """Hold an exclusive lock on ``folder`` while writing into it.
+
+    Two runs writing into the same folder would silently mix their outputs (the last
+    writer wins file by file). The lock is an ``flock`` on ``folder/.morphvq.lock``: the
+    kernel releases it when the holder exits, even after ``kill -9``, so a stale lock never
+    blocks a later run.
+
+    Raises
+    ------
+    ConfigError
+        Another process holds the lock (its pid is named).
+    """
+    import fcntl
+
+    from .errors import ConfigError
+
+    path = Path(folder) / ".morphvq.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise ConfigError(
+                f"{folder}: the {what} is in use by {holder}; wait for it to finish or "
+                "choose another folder"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"morphvq pid {os.getpid()}\n")
+        handle.flush()
+        yield path
+    finally:
+        handle.close()

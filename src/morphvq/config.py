@@ -159,7 +159,7 @@ class LandmarkConfig:
     # pose + deform the template onto the target: "auto" (symmetric bones), "on", "off"
     extrinsic: str = "auto"
     extrinsic_keep: float = 0.5  # with extrinsic: keep this fraction of best-fitting templates
-    n_jobs: int = 0  # worker processes for many targets (0: all cores)
+    n_jobs: int = -1  # worker processes (scikit-learn: -1 all available cores, -2 all but one)
     random_state: int = 0
 
     def __post_init__(self) -> None:

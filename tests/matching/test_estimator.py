@@ -7,7 +7,9 @@ from morphvq.config import LandmarkConfig, ShapeSettings
 from morphvq.errors import NotFittedError
 from morphvq.geometry.precompute import compute_operators
 from morphvq.geometry.synthetic import make_specimens
+from morphvq.matching.base import clone
 from morphvq.matching.estimator import LandmarkPrediction, LandmarkTransfer
+from morphvq.matching.specimen import Specimen
 
 logger = logging.getLogger(__name__)
 
@@ -32,20 +34,49 @@ def _estimator(**changes):
     return LandmarkTransfer(**options)
 
 
+def _records(specimens, landmarks=None, scale=1.0, operators=None):
+    items, computed = specimens
+    landmarks = landmarks or [s.landmarks for s in items]
+    return [
+        Specimen(
+            s.name,
+            ops,
+            s.vertices * scale,
+            s.faces,
+            landmarks=lm.with_points(lm.points * scale),
+        )
+        for s, ops, lm in zip(items, operators or computed, landmarks, strict=True)
+    ]
+
+
 def _fit(estimator, specimens, landmarks=None):
-    items, operators = specimens
-    return estimator.fit(
-        operators,
-        [s.vertices for s in items],
-        [s.faces for s in items],
-        landmarks or [s.landmarks for s in items],
-    )
+    return estimator.fit(_records(specimens, landmarks))
+
+
+def _target(specimens, index, scale=1.0, operators=None):
+    return _records(specimens, scale=scale, operators=operators)[index]
+
+
+def test_estimator_follows_the_scikit_learn_protocol(specimens):
+    estimator = _estimator(transfer="vertex", n_templates=3)
+    params = estimator.get_params()
+    assert params["transfer"] == "vertex" and params["n_templates"] == 3
+    assert set(params) >= {"n_basis", "zoomout_to", "extrinsic", "symmetry", "random_state"}
+    copy = clone(estimator)
+    assert copy is not estimator and copy.get_params() == params
+    assert _fit(estimator, specimens) is estimator  # fit returns self
+    assert not hasattr(clone(estimator), "sides_")  # a clone is unfitted
+    assert estimator.get_params() == params  # fit changes no parameter
+    assert estimator.set_params(n_templates=2) is estimator and estimator.n_templates == 2
+    with pytest.raises(ValueError, match="no parameter 'bogus'"):
+        estimator.set_params(bogus=1)
+    assert "n_templates=2" in repr(estimator)
 
 
 def test_predict_before_fit_raises(specimens):
     items, operators = specimens
     with pytest.raises(NotFittedError, match="fit"):
-        _estimator().predict(operators[0], items[0].vertices, items[0].faces)
+        _estimator().predict(_target(specimens, 0))
 
 
 def test_init_stores_hyperparameters_only():
@@ -77,14 +108,12 @@ def test_leave_one_out_lands_near_truth(specimens):
 def test_predict_details_and_exclude(specimens):
     items, operators = specimens
     estimator = _fit(_estimator(), specimens)
-    prediction = estimator.predict(
-        operators[2], items[2].vertices, items[2].faces, exclude=2, return_details=True
-    )
+    prediction = estimator.predict(_target(specimens, 2), exclude=2)
     assert isinstance(prediction, LandmarkPrediction)
     assert np.all(np.isnan(prediction.estimates[2])) and np.isnan(prediction.map_error[2])
     assert prediction.spread_mm.shape == (13,) and np.all(prediction.spread_mm >= 0)
-    points, spread = estimator.predict(operators[2], items[2].vertices, items[2].faces, exclude=2)
-    assert np.allclose(points, prediction.points_mm) and np.allclose(spread, prediction.spread_mm)
+    again = estimator.predict(_target(specimens, 2), exclude=2)  # deterministic
+    assert np.array_equal(again.points_mm, prediction.points_mm)
 
 
 def test_planted_wrong_template_landmark_is_flagged(specimens):
@@ -111,7 +140,7 @@ def test_surface_modes_place_points_as_documented(specimens):
     distances = {}
     for mode in ("project", "free", "offset", "auto"):
         estimator = _fit(_estimator(surface=mode), specimens)
-        points, _ = estimator.predict(operators[3], target.vertices, target.faces, exclude=3)
+        points = estimator.predict(_target(specimens, 3), exclude=3).points_mm
         distances[mode] = surface.project(points)[2]
     assert np.allclose(distances["project"], 0.0, atol=1e-9)
     assert distances["free"].max() > 1e-4
@@ -129,9 +158,7 @@ def test_extrinsic_refinement_lands_near_truth_and_ranks_templates_by_fit(specim
     target = items[4]
     truth = target.landmarks.points
     estimator = _fit(_estimator(extrinsic="on", extrinsic_keep=0.5), specimens)
-    prediction = estimator.predict(
-        operators[4], target.vertices, target.faces, exclude=4, return_details=True
-    )
+    prediction = estimator.predict(_target(specimens, 4), exclude=4)
     error = np.linalg.norm(prediction.points_mm - truth, axis=1).mean()
     assert error < TOLERANCE_MM, error
     kept = np.isfinite(prediction.estimates[:, 0, 0])
@@ -147,9 +174,7 @@ def test_extrinsic_refinement_lands_near_truth_and_ranks_templates_by_fit(specim
 def test_preselect_bounds_the_templates_mapped_per_target(specimens):
     items, operators = specimens
     estimator = _fit(_estimator(preselect=2), specimens)
-    prediction = estimator.predict(
-        operators[0], items[0].vertices, items[0].faces, exclude=0, return_details=True
-    )
+    prediction = estimator.predict(_target(specimens, 0), exclude=0)
     assert np.isfinite(prediction.map_error).sum() == 2
     assert np.isfinite(prediction.points_mm).all()
 
@@ -161,13 +186,8 @@ def test_same_specimens_in_metres_give_the_same_landmarks_up_to_scale(specimens)
 
     settings = ShapeSettings(n_basis=60, n_complex_basis=4)
     scaled_ops = [compute_operators(s.vertices * 1e-3, s.faces, settings) for s in items]
-    metres = _estimator().fit(
-        scaled_ops,
-        [s.vertices * 1e-3 for s in items],
-        [s.faces for s in items],
-        [s.landmarks.with_points(s.landmarks.points * 1e-3) for s in items],
-    )
+    metres = _estimator().fit(_records(specimens, scale=1e-3, operators=scaled_ops))
     millimetres = _fit(_estimator(), specimens)
-    a, _ = millimetres.predict(operators[1], items[1].vertices, items[1].faces, exclude=1)
-    b, _ = metres.predict(scaled_ops[1], items[1].vertices * 1e-3, items[1].faces, exclude=1)
+    a = millimetres.predict(_target(specimens, 1), exclude=1).points_mm
+    b = metres.predict(_target(specimens, 1, 1e-3, scaled_ops), exclude=1).points_mm
     np.testing.assert_allclose(b * 1e3, a, atol=1e-3)

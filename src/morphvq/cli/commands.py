@@ -35,13 +35,23 @@ def _say(message: str) -> None:
     print(message)
 
 
+def _executor(args: argparse.Namespace):
+    """The executor of ``--jobs`` / ``--cluster`` (closed by the caller's ``with``)."""
+    from ..executor import make_executor
+
+    executor = make_executor(args.jobs, args.cluster)
+    if args.cluster:
+        logger.info("running on %s", executor.describe())
+    return executor
+
+
 def cmd_prepare(args: argparse.Namespace) -> int:
     from ..io.specimens import find_meshes
     from ..workflow.prepare import prepare_folder
 
     settings = _config(ShapeSettings, args.config)
     n_meshes = len(find_meshes(args.mesh_dir, pattern=args.id_pattern))
-    with _bar(2 * n_meshes, "prepare") as bar:
+    with _bar(n_meshes, "prepare") as bar, _executor(args) as executor:
         summary = prepare_folder(
             args.mesh_dir,
             args.work,
@@ -49,13 +59,15 @@ def cmd_prepare(args: argparse.Namespace) -> int:
             settings=settings,
             id_pattern=args.id_pattern,
             repair_manifold=args.repair_manifold,
-            n_jobs=args.jobs,
-            progress=lambda stage, specimen: bar.update(2 if stage == "reuse" else 1),
+            executor=executor,
+            progress=lambda status, specimen: bar.update(1),
         )
     ok = len(summary.prepared) + len(summary.reused) - len(summary.failed)
     _say(f"prepared {ok} specimens in {summary.work_dir} ({len(summary.reused)} reused)")
     for specimen, error in sorted(summary.failed.items()):
         _say(f"  FAILED {specimen}: {error}")
+    for specimen in summary.removed:
+        _say(f"  removed {specimen}: its mesh is no longer in {args.mesh_dir}")
     _say(f"report: {summary.work_dir / 'prepare_report.csv'}")
     return 1 if summary.failed else 0
 
@@ -175,24 +187,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_landmark(args: argparse.Namespace) -> int:
     from ..workflow.landmark import landmark_workdir
 
-    summary = landmark_workdir(
-        args.work_dir,
-        args.templates,
-        args.out,
-        model_path=args.model,
-        config=_landmark_config(args),
-        targets=args.targets,
-        id_pattern=args.id_pattern,
-    )
+    with _executor(args) as executor:
+        summary = landmark_workdir(
+            args.work_dir,
+            args.templates,
+            args.out,
+            model_path=args.model,
+            config=_landmark_config(args),
+            targets=args.targets,
+            id_pattern=args.id_pattern,
+            executor=executor,
+        )
     _print_landmark_summary(summary)
     return 1 if summary.skipped else 0
 
 
 def _print_landmark_summary(summary) -> None:
     seconds = summary.seconds
+    reused = f", {len(summary.reused)} reused from a previous run" if summary.reused else ""
     _say(
         f"landmarked {len(summary.targets)} specimens from {len(summary.templates)} templates "
-        f"({int(seconds['n_pairs'])} pairs) in {seconds['total_seconds']:.1f} s"
+        f"({int(seconds['n_pairs'])} pairs{reused}) in {seconds['total_seconds']:.1f} s"
     )
     for specimen, reason in sorted(summary.skipped.items()):
         print(f"  SKIPPED {specimen}: {reason}", file=sys.stderr)
@@ -214,9 +229,15 @@ def _print_landmark_summary(summary) -> None:
 def cmd_correspond(args: argparse.Namespace) -> int:
     from ..workflow.correspond import correspond_workdir
 
-    out = correspond_workdir(
-        args.work_dir, args.reference, args.out, model_path=args.model, targets=args.targets
-    )
+    with _executor(args) as executor:
+        out = correspond_workdir(
+            args.work_dir,
+            args.reference,
+            args.out,
+            model_path=args.model,
+            targets=args.targets,
+            executor=executor,
+        )
     _say(f"dense maps into {args.reference}: {out} (<target>.npz, index.json)")
     return 0
 
@@ -224,17 +245,19 @@ def cmd_correspond(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from ..workflow.run import run_pipeline
 
-    summary = run_pipeline(
-        args.mesh_dir,
-        args.templates,
-        args.out,
-        truth_dir=args.truth,
-        compare_dir=args.compare,
-        target_vertices=args.vertices or None,
-        epochs=args.epochs,
-        learned=args.descriptors == "learned",
-        progress=_say,
-    )
+    with _executor(args) as executor:
+        summary = run_pipeline(
+            args.mesh_dir,
+            args.templates,
+            args.out,
+            truth_dir=args.truth,
+            compare_dir=args.compare,
+            target_vertices=args.vertices or None,
+            epochs=args.epochs,
+            learned=args.descriptors == "learned",
+            executor=executor,
+            progress=_say,
+        )
     _print_landmark_summary(summary.landmarks)
     if summary.report_html:
         _say(f"report: {summary.report_html}")

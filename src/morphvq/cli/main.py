@@ -47,15 +47,37 @@ def build_parser() -> argparse.ArgumentParser:
         default=argparse.SUPPRESS,
         help="warnings and errors only, no progress bars",
     )
+    # Where per-specimen work runs: one convention on every verb that does such work.
+    scale = argparse.ArgumentParser(add_help=False)
+    scale.add_argument(
+        "--jobs",
+        type=int,
+        default=-1,
+        help="worker processes (scikit-learn's convention: -1 all available cores, counting "
+        "CPU affinity and cgroup/Slurm limits; -2 all but one; 1 this process only)",
+    )
+    scale.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Dask distributed (pip install 'morphvq[dask]'): a scheduler address "
+        "(tcp://host:8786), a scheduler JSON file, or 'local' for a LocalCluster of --jobs "
+        "workers here; folders must be visible to every worker",
+    )
     add_parser = sub.add_parser
 
-    def add_verb(name: str, **kwargs):
-        return add_parser(name, parents=[common], epilog=EXIT_CODES, **kwargs)
+    def add_verb(name: str, scales: bool = False, **kwargs):
+        parents = [common, scale] if scales else [common]
+        return add_parser(name, parents=parents, epilog=EXIT_CODES, **kwargs)
 
     sub.add_parser = add_verb  # type: ignore[method-assign]
 
-    p = sub.add_parser("prepare", help="check, repair, decimate meshes and precompute operators")
-    p.add_argument("mesh_dir", type=Path)
+    p = sub.add_parser(
+        "prepare", scales=True, help="check, repair, decimate meshes and precompute operators"
+    )
+    p.add_argument(
+        "mesh_dir", type=Path, help="folder of meshes (.ply .obj .stl .off .vtk .vtp .vtu)"
+    )
     p.add_argument("--work", type=Path, required=True, help="work directory to create or resume")
     p.add_argument(
         "--vertices",
@@ -68,7 +90,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--repair-manifold", action="store_true", help="full repair with pymeshfix (extra)"
     )
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--config", type=Path, default=None, help="YAML with ShapeSettings fields")
 
     p = sub.add_parser("train", help="unsupervised training of the feature network")
@@ -81,8 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None)
 
-    p = sub.add_parser("landmark", help="place landmarks on every specimen from templates")
-    p.add_argument("work_dir", type=Path)
+    p = sub.add_parser(
+        "landmark", scales=True, help="place landmarks on every specimen from templates"
+    )
+    p.add_argument("work_dir", type=Path, help="work directory made by `morphvq prepare`")
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--model", type=Path, help="trained model (.pt)")
     source.add_argument("--descriptors", choices=("wks",), help="untrained baseline descriptors")
@@ -108,8 +131,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep this many least distorted maps per target (0: all templates)",
     )
 
-    p = sub.add_parser("correspond", help="export dense point-to-point maps between specimens")
-    p.add_argument("work_dir", type=Path)
+    p = sub.add_parser(
+        "correspond", scales=True, help="export dense point-to-point maps between specimens"
+    )
+    p.add_argument("work_dir", type=Path, help="work directory made by `morphvq prepare`")
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--model", type=Path)
     source.add_argument("--descriptors", choices=("wks",))
@@ -125,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", type=Path, required=True)
     p.add_argument("--work", type=Path, default=None, help="work dir, for pictures on the meshes")
 
-    p = sub.add_parser("run", help="prepare, train, landmark and evaluate in one go")
+    p = sub.add_parser("run", scales=True, help="prepare, train, landmark and evaluate in one go")
     p.add_argument("mesh_dir", type=Path)
     p.add_argument("--templates", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +12,7 @@ import numpy as np
 
 from ..config import ShapeSettings
 from ..errors import MeshError
-from ..parallel import worker_initializer
+from ..executor import make_executor
 from .cache import OperatorCache, operator_cache_key
 
 __all__ = ["PrecomputeOutcome", "precompute_operators"]
@@ -33,9 +31,9 @@ class PrecomputeOutcome:
     error: str | None = None
 
 
-def _precompute_one(
-    cache_dir: str, name: str, vertices: np.ndarray, faces: np.ndarray, settings: ShapeSettings
-) -> PrecomputeOutcome:
+def _precompute_one(shared: tuple[str, ShapeSettings], item: tuple) -> PrecomputeOutcome:
+    cache_dir, settings = shared
+    name, vertices, faces = item
     started = time.perf_counter()
     cache = OperatorCache(cache_dir)
     key = operator_cache_key(vertices, faces, settings)
@@ -63,7 +61,7 @@ def precompute_operators(
     cache_dir : path
     settings : ShapeSettings
     n_jobs : int, optional
-        Worker processes; default ``os.cpu_count()``; 1 runs in this process.
+        Worker processes (-1, the default: all available cores; 1 runs in this process).
     progress : callable, optional
         Called with each finished :class:`PrecomputeOutcome` (the CLI drives a bar with it).
 
@@ -71,24 +69,11 @@ def precompute_operators(
     -------
     list of PrecomputeOutcome, in input order
     """
-    n_jobs = n_jobs or os.cpu_count() or 1
-    outcomes: list[PrecomputeOutcome] = []
-    if n_jobs == 1 or len(meshes) <= 1:
-        for name, vertices, faces in meshes:
-            outcome = _precompute_one(str(cache_dir), name, vertices, faces, settings)
-            outcomes.append(outcome)
+    outcomes: list[PrecomputeOutcome | None] = [None] * len(meshes)
+    with make_executor(n_jobs if n_jobs is not None else -1) as executor:
+        shared = (str(cache_dir), settings)
+        for index, outcome in executor.map_unordered(_precompute_one, meshes, shared):
+            outcomes[index] = outcome
             if progress:
                 progress(outcome)
-        return outcomes
-    # Each worker runs single-threaded BLAS so n_jobs processes do not oversubscribe cores.
-    with ProcessPoolExecutor(max_workers=n_jobs, initializer=worker_initializer) as pool:
-        futures = [
-            pool.submit(_precompute_one, str(cache_dir), name, vertices, faces, settings)
-            for name, vertices, faces in meshes
-        ]
-        for future in futures:
-            outcome = future.result()
-            outcomes.append(outcome)
-            if progress:
-                progress(outcome)
-    return outcomes
+    return outcomes  # type: ignore[return-value]

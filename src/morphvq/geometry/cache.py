@@ -115,6 +115,16 @@ class OperatorCache:
             logger.warning("cache entry %s is unreadable (%s); recomputing", path, exc)
             return None
 
+    def n_eigenpairs(self, key: str | None) -> int | None:
+        """Eigenpairs stored under ``key`` (reads only the eigenvalues); None when absent."""
+        if key is None:
+            return None
+        try:
+            with np.load(self.path_for(key), allow_pickle=False) as stored:
+                return int(stored["evals"].shape[0])
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError):
+            return None
+
     def store(self, key: str, operators: ShapeOperators) -> Path:
         """Write ``operators`` atomically under ``key``."""
         arrays = _to_arrays(operators)

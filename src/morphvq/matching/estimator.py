@@ -1,48 +1,45 @@
 """Landmark a target from landmarked templates: one functional map per (template, target) pair.
 
-Per pair: regularised functional map from descriptor coefficients (``n_basis``), ZoomOut on
-vertex samples up to ``zoomout_to``, then the point map evaluated only at the template vertices
-the landmark transfer needs (landmark neighbourhoods), landmarks transferred and the template
-estimates combined robustly with a spread per landmark. Everything per template (coefficients,
-samples, landmark neighbourhoods) is computed once in ``fit``.
+Per pair (:class:`~.spectral.SpectralMatcher`): regularised functional map from descriptor
+coefficients, ZoomOut on vertex samples, then the point map evaluated only at the template
+vertices the landmark transfer needs (landmark neighbourhoods). On symmetric bones the map's
+orientation is checked and the template posed and deformed onto the target
+(:mod:`.extrinsic`). The template estimates are then combined robustly with a spread per
+landmark and placed on the surface (:mod:`.placement`). Everything per template is computed
+once in ``fit``.
 
-Speed: BLAS threading on tiny matrices is slow on a shared machine; ``leave_one_out(n_jobs=2)``
-runs one single-threaded process per core, which is the fast way to landmark many targets.
+Parallel execution lives in the workflow layer (:mod:`morphvq.executor`): an estimator is
+a pure function of its parameters, the templates and one target.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing as mp
-import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import NotFittedError
 from ..geometry.mesh_check import specimen_size
-from ..parallel import worker_initializer
+from .base import ParamsMixin
 from .combine import (
     _check_method,
-    combine_estimates,
     estimate_outliers,
     flag_outliers,
     suspicious_template_landmarks,
 )
 from .extrinsic import nonrigid_icp, robust_similarity, similarity_icp
-from .fmap_solvers import descriptor_coefficients, solve_regularized_fmaps
-from .pointmaps import fmap_to_p2p, nearest_neighbors
+from .placement import SURFACE_MODES, place_on_surface, project_estimates
 from .quality import orthogonality_error, quality_weights
+from .specimen import Specimen
+from .spectral import SpectralMatcher, SpectralShape
 from .surface import MeshSurface
 from .symmetry import SWITCH_RATIO, choose_orientation, find_mirror
 from .transfer import TemplateLandmarks, check_transfer, transfer_landmarks
-from .zoomout import SampledBasis, sample_vertices, zoomout_sampled, zoomout_schedule
 
-__all__ = ["LandmarkTransfer", "LandmarkPrediction", "LeaveOneOutResult"]
+__all__ = ["LandmarkTransfer", "LandmarkPrediction", "LeaveOneOutResult", "Specimen"]
 
 logger = logging.getLogger(__name__)
 
@@ -101,19 +98,15 @@ class LeaveOneOutResult:
 
 @dataclass(frozen=True)
 class _Side:
-    """What a shape contributes to any pair, as template or as target."""
+    """A shape as the estimator uses it: its spectral side plus its surface geometry."""
 
-    coefs: np.ndarray  # (n_basis, d)
-    evals: np.ndarray  # (n_basis,)
-    evecs: np.ndarray  # (n, zoomout_to) float32
-    sqnorm: np.ndarray  # (n,) squared row norms of evecs
-    samples: SampledBasis
+    spectral: SpectralShape
     vertices_mm: np.ndarray
     surface: MeshSurface
     mirror: np.ndarray | None = None  # (n,) mirror vertex of each vertex; None: not symmetric
 
 
-class LandmarkTransfer:
+class LandmarkTransfer(ParamsMixin):
     """Place landmarks on targets from landmarked templates through functional maps.
 
     Parameters
@@ -246,65 +239,49 @@ class LandmarkTransfer:
         )
 
     # ------------------------------------------------------------------ fitting
-    def _k_final(self) -> int:
-        return max(int(self.n_basis), int(self.zoomout_to))
-
-    def _sizes(self) -> list[int]:
-        return zoomout_schedule(int(self.n_basis), self._k_final(), int(self.zoomout_step))
-
-    def _side(
-        self, operators, vertices_mm, faces, descriptors, seed: int, as_target: bool = False
-    ) -> _Side:
-        k_final = self._k_final()
-        if operators.evecs.shape[1] < k_final:
-            raise ValueError(
-                f"operators have {operators.evecs.shape[1]} eigenpairs; need {k_final} "
-                "(raise ShapeSettings.n_basis or lower zoomout_to)"
-            )
-        if descriptors is None:
-            from ..geometry.descriptors import wks
-
-            descriptors = wks(operators.evals, operators.evecs)
-        descriptors = np.asarray(descriptors)
-        if descriptors.shape[0] != operators.n_vertices:
-            raise ValueError(
-                f"descriptors have {descriptors.shape[0]} rows for {operators.n_vertices} vertices"
-            )
-        evecs = np.ascontiguousarray(operators.evecs[:, :k_final], dtype=np.float32)
-        samples = sample_vertices(len(evecs), int(self.zoomout_samples), seed)
-        mirror = None
-        if as_target and self.symmetry == "auto":
-            found = find_mirror(vertices_mm, random_state=seed)
-            mirror = None if found is None else found.vertex_map
-        return _Side(
-            mirror=mirror,
-            coefs=descriptor_coefficients(evecs, operators.mass, descriptors, int(self.n_basis)),
-            evals=np.asarray(operators.evals[: int(self.n_basis)], dtype=np.float64),
-            evecs=evecs,
-            sqnorm=np.einsum("nk,nk->n", evecs, evecs),
-            samples=SampledBasis.build(evecs, samples, self._sizes()),
-            vertices_mm=np.asarray(vertices_mm, dtype=np.float64),
-            surface=MeshSurface(vertices_mm, faces),
+    def matcher(self) -> SpectralMatcher:
+        """The spectral matcher these parameters describe."""
+        return SpectralMatcher(
+            n_basis=self.n_basis,
+            fmap_lambda=self.fmap_lambda,
+            resolvent_gamma=self.resolvent_gamma,
+            zoomout_to=self.zoomout_to,
+            zoomout_step=self.zoomout_step,
+            zoomout_samples=self.zoomout_samples,
         )
 
-    def fit(
-        self,
-        template_operators: Sequence,
-        template_vertices_mm: Sequence[np.ndarray],
-        template_faces: Sequence[np.ndarray],
-        template_landmarks: Sequence,
-        template_descriptors: Sequence[np.ndarray] | None = None,
-    ) -> LandmarkTransfer:
+    def _side(self, specimen: Specimen, seed: int, as_target: bool = False) -> _Side:
+        mirror = None
+        if as_target and self.symmetry == "auto":
+            found = find_mirror(specimen.vertices, random_state=seed)
+            mirror = None if found is None else found.vertex_map
+        return _Side(
+            spectral=self.matcher_.shape(specimen.operators, specimen.descriptors, seed),
+            vertices_mm=np.asarray(specimen.vertices, dtype=np.float64),
+            surface=MeshSurface(specimen.vertices, specimen.faces),
+            mirror=mirror,
+        )
+
+    def _check_params(self) -> None:
+        check_transfer(self.transfer)
+        _check_method(self.combine)
+        if self.surface not in SURFACE_MODES:
+            raise ValueError(
+                f"surface={self.surface!r} is not one of {', '.join(map(repr, SURFACE_MODES))}"
+            )
+        if self.symmetry not in ("auto", "off"):
+            raise ValueError(f"symmetry={self.symmetry!r} is not one of 'auto', 'off'")
+        if self.extrinsic not in ("auto", "on", "off"):
+            raise ValueError(f"extrinsic={self.extrinsic!r} is not one of 'auto', 'on', 'off'")
+
+    def fit(self, templates: Sequence[Specimen]) -> LandmarkTransfer:
         """Precompute everything per template.
 
         Parameters
         ----------
-        template_operators : sequence of ShapeOperators
-        template_vertices_mm : sequence of (n_i, 3) float, each mesh's own frame
-        template_faces : sequence of (f_i, 3) int
-        template_landmarks : sequence of LandmarkSet (same landmark count), same frame
-        template_descriptors : sequence of (n_i, d) float, optional
-            Learned per-vertex features; ``None`` uses WKS (the untrained pipeline).
+        templates : sequence of Specimen
+            Each with ``landmarks`` (same count for all) in its mesh's frame, and optional
+            learned ``descriptors`` (None: WKS, the untrained pipeline).
 
         Returns
         -------
@@ -313,71 +290,45 @@ class LandmarkTransfer:
         Raises
         ------
         ValueError
-            For mismatched lengths, landmark counts or an invalid option.
+            No template, a template without landmarks, differing landmark counts, or an
+            invalid option.
         """
-        check_transfer(self.transfer)
-        _check_method(self.combine)
-        if self.surface not in _SURFACES:
-            raise ValueError(
-                f"surface={self.surface!r} is not one of {', '.join(map(repr, _SURFACES))}"
-            )
-        n = len(template_operators)
-        lengths = {len(template_vertices_mm), len(template_faces), len(template_landmarks), n}
-        if template_descriptors is not None:
-            lengths.add(len(template_descriptors))
-        if len(lengths) != 1 or n < 1:
-            raise ValueError(f"need one mesh, landmark set and descriptor per template ({lengths})")
-        counts = {len(lm) for lm in template_landmarks}
+        self._check_params()
+        templates = list(templates)
+        if not templates:
+            raise ValueError("need at least one template")
+        missing = [t.name for t in templates if t.landmarks is None]
+        if missing:
+            raise ValueError(f"templates without landmarks: {', '.join(missing)}")
+        counts = {len(t.landmarks) for t in templates}
         if len(counts) != 1:
             raise ValueError(f"templates have different landmark counts: {sorted(counts)}")
-        descriptors = template_descriptors or [None] * n
-        if self.symmetry not in ("auto", "off"):
-            raise ValueError(f"symmetry={self.symmetry!r} is not one of 'auto', 'off'")
-        if self.extrinsic not in ("auto", "on", "off"):
-            raise ValueError(f"extrinsic={self.extrinsic!r} is not one of 'auto', 'on', 'off'")
-        self.size_ = float(
-            np.median(
-                [
-                    specimen_size(v, f)
-                    for v, f in zip(template_vertices_mm, template_faces, strict=True)
-                ]
-            )
-        )
+        self.matcher_ = self.matcher()
+        self.size_ = float(np.median([specimen_size(t.vertices, t.faces) for t in templates]))
         self.sides_ = [
-            self._side(ops, v, f, d, int(self.random_state) + i)
-            for i, (ops, v, f, d) in enumerate(
-                zip(
-                    template_operators,
-                    template_vertices_mm,
-                    template_faces,
-                    descriptors,
-                    strict=True,
-                )
-            )
+            self._side(template, int(self.random_state) + i) for i, template in enumerate(templates)
         ]
         self.templates_ = [
             TemplateLandmarks.build(
-                v,
-                f,
-                lm.points,
+                template.vertices,
+                template.faces,
+                template.landmarks.points,
                 self.local_radius * self.size_,
                 self.max_neighbors,
                 self.random_state,
                 patch_radius_mm=self.patch_radius * self.size_,
             )
-            for v, f, lm in zip(
-                template_vertices_mm, template_faces, template_landmarks, strict=True
-            )
+            for template in templates
         ]
         self.template_names_ = tuple(
-            lm.name or f"template_{i}" for i, lm in enumerate(template_landmarks)
+            t.name or t.landmarks.name or f"template_{i}" for i, t in enumerate(templates)
         )
-        self.labels_ = tuple(template_landmarks[0].labels)
+        self.labels_ = tuple(templates[0].landmarks.labels)
         self.n_landmarks_ = counts.pop()
         return self
 
     def _extrinsic_images(
-        self, index: int, target: _Side, fmap: np.ndarray, sqnorm
+        self, index: int, target: _Side, fmap: np.ndarray
     ) -> tuple[np.ndarray, bool, float]:
         """Target vertices of the template's query vertices after posing and deforming it.
 
@@ -385,9 +336,8 @@ class LandmarkTransfer:
         surface relative to the size, a measure of how well this template explains the target.
         """
         side, template = self.sides_[index], self.templates_[index]
-        k2, k1 = fmap.shape
-        samples = side.samples.samples
-        images = nearest_neighbors(side.evecs[samples, :k1] @ fmap.T, target.evecs[:, :k2], sqnorm)
+        samples = side.spectral.samples.samples
+        images = self.matcher_.images(fmap, side.spectral, target.spectral, samples)
         source = side.vertices_mm[samples]
         pose, residual = robust_similarity(source, target.vertices_mm[images])
         mirrored = False
@@ -419,9 +369,10 @@ class LandmarkTransfer:
         def log_spectrum(evals: np.ndarray) -> np.ndarray:
             return np.log(np.maximum(evals[1:], 1e-12))
 
-        reference = log_spectrum(target.evals)
+        reference = log_spectrum(target.spectral.evals)
         distance = [
-            np.mean(np.abs(log_spectrum(self.sides_[i].evals) - reference)) for i in templates
+            np.mean(np.abs(log_spectrum(self.sides_[i].spectral.evals) - reference))
+            for i in templates
         ]
         return np.argsort(distance, kind="stable")
 
@@ -435,21 +386,9 @@ class LandmarkTransfer:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "sides_"):
-            raise NotFittedError("LandmarkTransfer is not fitted yet: call fit(templates...) first")
+            raise NotFittedError("LandmarkTransfer is not fitted yet: call fit(templates) first")
 
     # --------------------------------------------------------------- inference
-    def _pair_fmaps(self, target: _Side, templates: np.ndarray) -> list[np.ndarray]:
-        coefs = np.stack([self.sides_[i].coefs for i in templates])
-        evals = np.stack([self.sides_[i].evals for i in templates])
-        initial = solve_regularized_fmaps(
-            coefs, target.coefs, evals, target.evals, self.fmap_lambda, self.resolvent_gamma
-        )
-        sizes = self._sizes()
-        return [
-            zoomout_sampled(fmap, self.sides_[i].samples, target.samples, sizes)
-            for i, fmap in zip(templates, initial, strict=True)
-        ]
-
     def _predict_side(self, target: _Side, exclude) -> LandmarkPrediction:
         n_all = len(self.sides_)
         excluded = set() if exclude is None else {int(e) for e in np.atleast_1d(exclude)}
@@ -464,15 +403,15 @@ class LandmarkTransfer:
         extrinsic = self.extrinsic == "on" or (
             self.extrinsic == "auto" and target.mirror is not None
         )
-        for i, fmap in zip(used, self._pair_fmaps(target, used), strict=True):
+        fmaps = self.matcher_.fmaps([self.sides_[i].spectral for i in used], target.spectral)
+        for i, fmap in zip(used, fmaps, strict=True):
             template = self.templates_[i]
-            k2, k1 = fmap.shape
-            sqnorm = target.sqnorm if k2 == target.evecs.shape[1] else None
             if extrinsic:
-                image, mirrored[i], fit = self._extrinsic_images(i, target, fmap, sqnorm)
+                image, mirrored[i], fit = self._extrinsic_images(i, target, fmap)
             else:
-                rows = self.sides_[i].evecs[template.query_vertices, :k1] @ fmap.T
-                image = nearest_neighbors(rows, target.evecs[:, :k2], sqnorm)
+                image = self.matcher_.images(
+                    fmap, self.sides_[i].spectral, target.spectral, template.query_vertices
+                )
             if target.mirror is not None and not extrinsic:
                 at_landmarks = image[template.local_index(template.nearest_vertex)]
                 if choose_orientation(
@@ -491,9 +430,7 @@ class LandmarkTransfer:
             # With the extrinsic refinement, the deformed template's fit ranks templates.
             map_error[i] = fit if extrinsic and self.rank_by_fit else orthogonality_error(fmap)
         free = estimates.copy()  # where the local fits put them, before any projection
-        if self.transfer != "vertex" and self.surface != "free":
-            flat = estimates[used].reshape(-1, 3)
-            estimates[used] = target.surface.project(flat)[0].reshape(len(used), -1, 3)
+        estimates = project_estimates(estimates, used, target.surface, self.surface, self.transfer)
         keep = int(self.n_templates) if int(self.n_templates) > 0 else used.size
         if extrinsic and self.extrinsic_keep < 1.0:
             keep = min(keep, max(1, int(round(self.extrinsic_keep * used.size))))
@@ -502,21 +439,17 @@ class LandmarkTransfer:
             estimates[worst] = np.nan
             free[worst] = np.nan
         weights = np.nan_to_num(quality_weights(np.nan_to_num(map_error, nan=np.inf)), nan=0.0)
-        points, spread = combine_estimates(estimates, self.combine, weights)
-        if self.surface != "free":
-            points, where, _ = target.surface.project(points)
-            if self.surface in ("offset", "auto"):
-                offsets = np.stack([self.templates_[i].surface_offset_mm for i in used])
-                normals = target.surface.face_normals(where.face)
-                points = points + np.median(offsets, axis=0)[:, None] * normals
-            if self.surface == "auto":
-                # Landmarks whose offset from the surface varies between templates are not
-                # "on the surface plus a fixed offset": keep the local fits' own placement.
-                loose = offsets.std(axis=0) > self.free_offset_spread * self.size_
-                if loose.any():
-                    free_points, free_spread = combine_estimates(free, self.combine, weights)
-                    points[loose] = free_points[loose]
-                    spread[loose] = free_spread[loose]
+        offsets = np.stack([self.templates_[i].surface_offset_mm for i in used])
+        points, spread = place_on_surface(
+            estimates,
+            free,
+            offsets,
+            target.surface,
+            self.surface,
+            self.combine,
+            weights,
+            loose_offset_std=self.free_offset_spread * self.size_,
+        )
         flags, _ = estimate_outliers(
             estimates, points, self.outlier_z, self.outlier_min * self.size_
         )
@@ -530,27 +463,15 @@ class LandmarkTransfer:
             mirrored=mirrored,
         )
 
-    def predict(
-        self,
-        target_operators,
-        target_vertices_mm: np.ndarray,
-        target_faces: np.ndarray,
-        target_descriptors: np.ndarray | None = None,
-        exclude=None,
-        return_details: bool = False,
-    ):
-        """Landmarks of one target.
+    def predict(self, target: Specimen, exclude=None) -> LandmarkPrediction:
+        """Landmarks of one target, with their uncertainty and the per-template evidence.
 
         Parameters
         ----------
-        target_operators : ShapeOperators
-        target_vertices_mm : (n, 3) float, the target mesh's own frame
-        target_faces : (f, 3) int
-        target_descriptors : (n, d) float, optional (``None``: WKS, as in ``fit``)
+        target : Specimen
+            Its descriptors must be of the kind the templates were fitted with.
         exclude : int or sequence of int, optional
             Templates to leave out (the target itself, for leave-one-out).
-        return_details : bool
-            Return the whole :class:`LandmarkPrediction` instead of ``(points_mm, spread_mm)``.
 
         Raises
         ------
@@ -558,108 +479,20 @@ class LandmarkTransfer:
             Before ``fit``.
         """
         self._check_fitted()
-        side = self._side(
-            target_operators,
-            target_vertices_mm,
-            target_faces,
-            target_descriptors,
-            int(self.random_state) + 7919,
-            as_target=True,
-        )
-        prediction = self._predict_side(side, exclude)
-        return prediction if return_details else (prediction.points_mm, prediction.spread_mm)
+        side = self._side(target, int(self.random_state) + 7919, as_target=True)
+        return self._predict_side(side, exclude)
 
-    def predict_many(self, targets: Sequence[tuple], n_jobs: int = 1) -> list[LandmarkPrediction]:
-        """Detailed predictions for many targets, optionally over worker processes.
-
-        Parameters
-        ----------
-        targets : sequence of (operators, vertices_mm, faces, descriptors, exclude)
-            ``exclude`` is the template index of the target itself (leave-one-out) or None.
-        n_jobs : int
-            Single-threaded worker processes (BLAS threads thrash on the small products).
-
-        Returns
-        -------
-        list of LandmarkPrediction, in input order
-        """
-        self._check_fitted()
-        if n_jobs <= 1 or len(targets) < 2:
-            return [_predict_target(self, target) for target in targets]
-        chunks = [list(c) for c in np.array_split(np.arange(len(targets)), n_jobs) if len(c)]
-        saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
-        os.environ.update({k: "1" for k in _THREAD_VARIABLES})
-        try:
-            try:
-                with ProcessPoolExecutor(
-                    len(chunks), mp_context=mp.get_context("spawn"), initializer=worker_initializer
-                ) as pool:
-                    parts = pool.map(
-                        _predict_chunk,
-                        [self] * len(chunks),
-                        [[targets[i] for i in c] for c in chunks],
-                    )
-                    return [p for part in parts for p in part]
-            except BrokenProcessPool:
-                logger.warning(
-                    "worker processes could not start (a script calling morphvq needs an "
-                    "`if __name__ == '__main__':` guard); landmarking in this process instead"
-                )
-                return [_predict_target(self, target) for target in targets]
-        finally:
-            for key, value in saved.items():
-                if value is None:
-                    os.environ.pop(key, None)
-                else:
-                    os.environ[key] = value
-
-    def dense_maps(
-        self, template_index: int, target_operators, target_descriptors=None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Refined ``fmap_12`` (template -> target) and the dense ``p2p_21`` (target -> template).
-
-        Returns
-        -------
-        fmap_12 : (k, k) float32
-        p2p_21 : (n_target,) int64, a template vertex for every target vertex
-        """
-        self._check_fitted()
-        target = self._side(
-            target_operators,
-            target_operators.vertices_normalized,
-            target_operators.faces,
-            target_descriptors,
-            int(self.random_state),
-        )
-        fmap = self._pair_fmaps(target, np.array([template_index]))[0]
-        return fmap, fmap_to_p2p(fmap, self.sides_[template_index].evecs, target.evecs)
-
-    def leave_one_out(self, n_jobs: int = 1) -> LeaveOneOutResult:
+    def leave_one_out(self) -> LeaveOneOutResult:
         """Landmark every template from all the others, flag abnormal spreads and templates.
 
-        ``n_jobs > 1`` splits the targets over that many single-threaded worker processes.
+        Serial: for many templates, run :meth:`predict` per target on an executor
+        (``morphvq.workflow.landmark`` does).
         """
         self._check_fitted()
         n = len(self.sides_)
         if n < 2:
             raise ValueError("leave-one-out needs at least two templates")
-        if n_jobs == 1:
-            predictions = [self._predict_side(self._as_target(t), t) for t in range(n)]
-        else:
-            chunks = [c for c in np.array_split(np.arange(n), n_jobs) if len(c)]
-            saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
-            os.environ.update({k: "1" for k in _THREAD_VARIABLES})
-            try:
-                with ProcessPoolExecutor(
-                    len(chunks), mp_context=mp.get_context("spawn"), initializer=worker_initializer
-                ) as pool:
-                    parts = pool.map(_leave_out_chunk, [self] * len(chunks), chunks)
-                    predictions = [p for part in parts for p in part]
-            finally:
-                for key, value in saved.items():
-                    os.environ.pop(key, None) if value is None else os.environ.__setitem__(
-                        key, value
-                    )
+        predictions = [self._predict_side(self._as_target(t), t) for t in range(n)]
         spread = np.stack([p.spread_mm for p in predictions])
         template_flags = np.stack([p.template_flags for p in predictions])
         outliers = flag_outliers(spread, self.outlier_z)
@@ -674,22 +507,3 @@ class LandmarkTransfer:
             map_error=np.stack([p.map_error for p in predictions]),
             names=self.template_names_,
         )
-
-
-_SURFACES = ("auto", "offset", "project", "free")
-_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _leave_out_chunk(estimator: LandmarkTransfer, targets: np.ndarray) -> list[LandmarkPrediction]:
-    return [estimator._predict_side(estimator._as_target(t), int(t)) for t in targets]
-
-
-def _predict_target(estimator: LandmarkTransfer, target: tuple) -> LandmarkPrediction:
-    operators, vertices_mm, faces, descriptors, exclude = target
-    return estimator.predict(
-        operators, vertices_mm, faces, descriptors, exclude, return_details=True
-    )
-
-
-def _predict_chunk(estimator: LandmarkTransfer, targets: list) -> list[LandmarkPrediction]:
-    return [_predict_target(estimator, target) for target in targets]

@@ -89,7 +89,7 @@ class DescriptorSource:
             return self.compute(
                 operators if operators is not None else self.work.operators(specimen)
             )
-        key = self.work.records[specimen].cache_key
+        key = self.work.prepared_record(specimen).cache_key
         path = self.directory / f"{key}.npy"
         if path.exists():
             try:

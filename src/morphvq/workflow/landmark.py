@@ -2,34 +2,51 @@
 
 Templates that are also targets are landmarked from all the *other* templates
 (leave-one-out), so their predictions can be checked against their own ground truth.
+
+Streaming: the templates are fitted once and sent to each worker once; a worker loads one
+target (operators, mesh, descriptors), landmarks it and writes ``OUT/targets/<id>.npz`` plus
+the target's ``.mrk.json``/``.fcsv`` at once. A re-run skips targets already written with
+the same settings, templates and inputs (resume). The combined tables (CSV, TPS,
+Morphologika, flags, run.json) and the outlier flags that compare targets are rebuilt from
+the per-target files at the end. Memory is therefore what one target and the templates need,
+plus ``(targets x landmarks)`` numbers for the final tables.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
-import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path, ensure_writable_folder, write_text_atomic
+from ..atomic import atomic_path, ensure_writable_folder, folder_lock, write_text_atomic
 from ..config import LandmarkConfig, config_to_dict
 from ..errors import ConfigError, LandmarkError
+from ..executor import Executor, make_executor
 from ..io.landmark_tables import write_landmark_csv, write_morphologika, write_tps
 from ..io.landmarks import LandmarkSet, read_landmarks, write_fcsv, write_mrk_json
 from ..io.specimens import find_landmark_files
 from ..matching.combine import flag_outliers, suspicious_template_landmarks
 from ..matching.estimator import LandmarkTransfer
+from ..matching.specimen import Specimen
 from .descriptors import DescriptorSource
 from .evaluate import PREDICTIONS_CSV
 from .workdir import WorkDir
 
-__all__ = ["LandmarkSummary", "check_templates_on_meshes", "landmark_workdir", "load_templates"]
+__all__ = [
+    "LandmarkJob",
+    "LandmarkSummary",
+    "check_templates_on_meshes",
+    "landmark_target",
+    "landmark_workdir",
+    "load_templates",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -45,6 +62,7 @@ class LandmarkSummary:
     unpaired_templates: tuple[str, ...]
     seconds: dict[str, float]
     skipped: dict[str, str] = dataclasses.field(default_factory=dict)  # target -> reason
+    reused: tuple[str, ...] = ()  # targets whose results a previous run had written
 
 
 def load_templates(
@@ -144,6 +162,125 @@ def check_templates_on_meshes(
             )
 
 
+TARGETS_DIR = "targets"
+_RESULT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LandmarkJob:
+    """What every target's task shares (sent once to each worker)."""
+
+    estimator: LandmarkTransfer
+    work_dir: str
+    out_dir: str
+    model_path: str | None
+    descriptor_tag: str
+    template_index: dict[str, int]
+    settings_key: str
+    labels: tuple[str, ...]
+    descriptions: tuple[str, ...]
+    mesh_frame: str
+    output_frame: str
+
+
+@dataclass(frozen=True)
+class TargetOutcome:
+    """What a task sends back: small, whatever the number of templates."""
+
+    specimen: str
+    reused: bool
+    n_pairs: int
+    n_mirrored: int
+
+
+_WORKER_STATE: dict = {}
+
+
+def _worker_work(job: LandmarkJob) -> tuple[WorkDir, DescriptorSource]:
+    """One WorkDir and descriptor source per worker process (not per task)."""
+    key = (job.work_dir, job.model_path)
+    if _WORKER_STATE.get("key") != key:
+        work = WorkDir(job.work_dir).load()
+        _WORKER_STATE.update(key=key, work=work, source=DescriptorSource(work, job.model_path))
+    return _WORKER_STATE["work"], _WORKER_STATE["source"]
+
+
+def _target_key(job: LandmarkJob, cache_key: str, exclude: int | None) -> str:
+    text = json.dumps([_RESULT_VERSION, job.settings_key, cache_key, exclude])
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _result_path(out_dir: str | Path, specimen: str) -> Path:
+    return Path(out_dir) / TARGETS_DIR / f"{specimen}.npz"
+
+
+def _read_result(path: Path, key: str | None = None) -> dict | None:
+    """A target's stored result, or None when absent, unreadable or (``key``) stale."""
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            if key is not None and str(stored["key"]) != key:
+                return None
+            return {name: stored[name] for name in stored.files}
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def landmark_target(job: LandmarkJob, specimen: str) -> TargetOutcome:
+    """Landmark one target and write its results; skip it if they are already written.
+
+    Pure in the work folder, the fitted templates and the settings, so it runs the same on
+    any worker (local process or Dask) that sees the work and output folders.
+    """
+    work, source = _worker_work(job)
+    record = work.prepared_record(specimen)
+    exclude = job.template_index.get(specimen)
+    key = _target_key(job, record.cache_key, exclude)
+    path = _result_path(job.out_dir, specimen)
+    stored = _read_result(path, key)
+    if stored is not None:
+        return TargetOutcome(
+            specimen,
+            True,
+            int(np.isfinite(stored["map_error"]).sum()),
+            int(stored["mirrored"].sum()),
+        )
+    operators = work.operators(specimen)
+    mesh = work.mesh(specimen)
+    target = Specimen(
+        specimen, operators, mesh.vertices, mesh.faces, source.get(specimen, operators)
+    )
+    prediction = job.estimator.predict(target, exclude=exclude)
+    points = LandmarkSet(
+        prediction.points_mm,
+        job.labels,
+        job.descriptions,
+        coordinate_system=job.mesh_frame,
+        name=specimen,
+    ).to_frame(job.output_frame)
+    out_dir = Path(job.out_dir)
+    write_mrk_json(out_dir / f"{specimen}.mrk.json", points)
+    write_fcsv(out_dir / f"{specimen}.fcsv", points)
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(
+                handle,
+                key=np.asarray(key),
+                points=points.points,
+                points_mesh_frame=prediction.points_mm,
+                spread=prediction.spread_mm,
+                estimates=prediction.estimates.astype(np.float32),
+                map_error=prediction.map_error.astype(np.float32),
+                template_flags=prediction.template_flags,
+                mirrored=prediction.mirrored,
+            )
+    return TargetOutcome(
+        specimen,
+        False,
+        int(np.isfinite(prediction.map_error).sum()),
+        int(prediction.mirrored.sum()),
+    )
+
+
 def landmark_workdir(
     work_dir: str | Path,
     templates_dir: str | Path,
@@ -155,6 +292,8 @@ def landmark_workdir(
     id_pattern: str | None = None,
     mesh_frame: str = "LPS",
     device: str = "auto",
+    executor: Executor | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> LandmarkSummary:
     """Place the templates' landmarks on every target and write all outputs to ``out_dir``.
 
@@ -165,6 +304,7 @@ def landmark_workdir(
     templates_dir : path
         Landmark files (.fcsv / .mrk.json) of some prepared specimens.
     out_dir : path
+        Locked while the run writes into it; a re-run resumes (see the module docstring).
     model_path : path, optional
         Trained model; None uses the untrained WKS baseline descriptors.
     config : LandmarkConfig
@@ -173,6 +313,10 @@ def landmark_workdir(
     mesh_frame : {"LPS", "RAS"}
         Frame of the mesh coordinates (Slicer exports LPS); templates are converted into it
         and the outputs back into the templates' own frame.
+    executor : Executor, optional
+        Where targets run (default: local processes, ``config.n_jobs`` of them).
+    progress : callable(specimen), optional
+        Called as each target finishes.
     """
     timings: dict[str, float] = {}
     started = time.perf_counter()
@@ -195,80 +339,164 @@ def landmark_workdir(
     meshes = {sid: work.mesh(sid) for sid in template_ids}
     check_templates_on_meshes(templates, meshes, mesh_frame)
     ensure_writable_folder(out_dir, "output folder (--out)")
-
-    source = DescriptorSource(work, model_path, device=device)
-    ids = sorted(set(template_ids) | set(target_ids))
-    operators = {sid: work.operators(sid) for sid in ids}
-    meshes.update({sid: work.mesh(sid) for sid in ids if sid not in meshes})
-    needed = max(config.n_fmap_basis, config.zoomout_to)
-    too_small = {sid for sid in ids if operators[sid].evecs.shape[1] < needed}
-    for sid in sorted(too_small):
-        message = (
-            f"{sid}: its operators have {operators[sid].evecs.shape[1]} eigenpairs, the landmark "
-            f"settings need {needed} (mesh too small: re-prepare it at a higher resolution, or "
-            "lower zoomout_to)"
+    with folder_lock(out_dir, "output folder (--out)"):
+        return _landmark_locked(
+            work,
+            templates,
+            unpaired,
+            meshes,
+            target_ids,
+            out_dir,
+            model_path=model_path,
+            config=config,
+            templates_dir=templates_dir,
+            mesh_frame=mesh_frame,
+            output_frame=output_frame,
+            device=device,
+            executor=executor,
+            progress=progress,
+            timings=timings,
+            started=started,
         )
-        if sid in templates:
-            raise LandmarkError(message)
-        logger.error("%s; skipped", message)
+
+
+def _too_small(work: WorkDir, ids, templates, needed: int) -> set[str]:
+    """Specimens whose operators have fewer eigenpairs than the settings need (from records)."""
+    small = set()
+    for sid in ids:
+        available = work.cache.n_eigenpairs(work.prepared_record(sid).cache_key)
+        if available is not None and available < needed:
+            message = (
+                f"{sid}: its operators have {available} eigenpairs, the landmark settings need "
+                f"{needed} (mesh too small: re-prepare it at a higher resolution, or lower "
+                "zoomout_to)"
+            )
+            if sid in templates:
+                raise LandmarkError(message)
+            logger.error("%s; skipped", message)
+            small.add(sid)
+    return small
+
+
+def _landmark_locked(
+    work,
+    templates,
+    unpaired,
+    meshes,
+    target_ids,
+    out_dir,
+    *,
+    model_path,
+    config,
+    templates_dir,
+    mesh_frame,
+    output_frame,
+    device,
+    executor,
+    progress,
+    timings,
+    started,
+) -> LandmarkSummary:
+    template_ids = tuple(templates)
+    reference = templates[template_ids[0]]
+    source = DescriptorSource(work, model_path, device=device)
+    needed = max(config.n_fmap_basis, config.zoomout_to)
+    too_small = _too_small(work, sorted(set(template_ids) | set(target_ids)), templates, needed)
     skipped = {sid: "too few eigenpairs for the landmark settings" for sid in too_small}
     target_ids = tuple(t for t in target_ids if t not in too_small)
     if not target_ids:
         raise LandmarkError("no target can be landmarked (see the errors above)")
     timings["load_seconds"] = time.perf_counter() - started
+
+    # Learned descriptors: the network runs once per shape, here (on the GPU when there is
+    # one), one shape at a time into the cache; workers then read them back.
     t0 = time.perf_counter()
-    descriptors = {sid: source.get(sid, operators[sid]) for sid in ids}
+    if model_path is not None:
+        for sid in sorted(set(template_ids) | set(target_ids)):
+            source.get(sid)
     timings["descriptor_seconds"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    estimator = LandmarkTransfer.from_config(config).fit(
-        [operators[sid] for sid in template_ids],
-        [meshes[sid].vertices for sid in template_ids],
-        [meshes[sid].faces for sid in template_ids],
-        [templates[sid].to_frame(mesh_frame) for sid in template_ids],
-        [descriptors[sid] for sid in template_ids],
-    )
+    fitted = []
+    for sid in template_ids:
+        operators = work.operators(sid)
+        fitted.append(
+            Specimen(
+                sid,
+                operators,
+                meshes[sid].vertices,
+                meshes[sid].faces,
+                source.get(sid, operators),
+                templates[sid].to_frame(mesh_frame),
+            )
+        )
+    estimator = LandmarkTransfer.from_config(config).fit(fitted)
+    del fitted
     timings["fit_seconds"] = time.perf_counter() - t0
+
+    settings_key = hashlib.sha256(
+        json.dumps(
+            {
+                "config": {k: v for k, v in config_to_dict(config).items() if k != "n_jobs"},
+                "shape_settings": config_to_dict(work.settings),
+                "descriptors": source.tag,
+                "mesh_frame": mesh_frame,
+                "templates": {
+                    sid: [
+                        work.prepared_record(sid).cache_key,
+                        hashlib.sha256(lm.to_frame(mesh_frame).points.tobytes()).hexdigest(),
+                    ]
+                    for sid, lm in templates.items()
+                },
+            },
+            sort_keys=True,
+        ).encode()
+    ).hexdigest()
+    job = LandmarkJob(
+        estimator=estimator,
+        work_dir=str(work.root),
+        out_dir=str(out_dir),
+        model_path=str(model_path) if model_path else None,
+        descriptor_tag=source.tag,
+        template_index={sid: i for i, sid in enumerate(template_ids)},
+        settings_key=settings_key,
+        labels=tuple(reference.labels),
+        descriptions=tuple(reference.descriptions),
+        mesh_frame=mesh_frame,
+        output_frame=output_frame,
+    )
     t0 = time.perf_counter()
-    index = {sid: i for i, sid in enumerate(template_ids)}
-    jobs = [
-        (operators[sid], meshes[sid].vertices, meshes[sid].faces, descriptors[sid], index.get(sid))
-        for sid in target_ids
-    ]
-    n_jobs = config.n_jobs or os.cpu_count() or 1
-    predictions = estimator.predict_many(jobs, n_jobs=n_jobs)
+    owned = executor is None
+    executor = executor or make_executor(config.n_jobs)
+    outcomes: dict[str, TargetOutcome] = {}
+    try:
+        for _, outcome in executor.map_unordered(landmark_target, target_ids, job):
+            outcomes[outcome.specimen] = outcome
+            if progress:
+                progress(outcome.specimen)
+    finally:
+        if owned:
+            executor.close()
     timings["predict_seconds"] = time.perf_counter() - t0
-    timings["n_pairs"] = float(sum(int(np.isfinite(p.map_error).sum()) for p in predictions))
+    timings["n_pairs"] = float(sum(o.n_pairs for o in outcomes.values() if not o.reused))
+    reused = tuple(sorted(sid for sid, o in outcomes.items() if o.reused))
+    if reused:
+        logger.info("%d targets already landmarked with these settings: reused", len(reused))
 
-    spread = np.stack([p.spread_mm for p in predictions])
-    outliers = flag_outliers(spread, config.outlier_z)
-    template_flags = np.stack([p.template_flags for p in predictions])
-    suspicious = suspicious_template_landmarks(template_flags)
-    labels = reference.labels
-
-    results: dict[str, LandmarkSet] = {}
-    for sid, prediction in zip(target_ids, predictions, strict=True):
-        points = LandmarkSet(
-            prediction.points_mm,
-            labels,
-            reference.descriptions,
-            coordinate_system=mesh_frame,
-            name=sid,
-        ).to_frame(output_frame)
-        results[sid] = points
     t0 = time.perf_counter()
-    _write_outputs(out_dir, results, spread, outliers.landmark, predictions, target_ids)
+    final = _final_pass(out_dir, target_ids, job, config)
+    labels = np.asarray(reference.labels)
     flagged_landmarks = {
-        sid: tuple(np.asarray(labels)[outliers.landmark[i]].tolist())
+        sid: tuple(labels[final["landmark_flags"][i]].tolist())
         for i, sid in enumerate(target_ids)
-        if outliers.landmark[i].any()
+        if final["landmark_flags"][i].any()
     }
     suspicious_named = {
-        sid: tuple(np.asarray(labels)[suspicious[i]].tolist())
+        sid: tuple(labels[final["suspicious"][i]].tolist())
         for i, sid in enumerate(template_ids)
-        if suspicious[i].any()
+        if final["suspicious"][i].any()
     }
-    flagged_specimens = tuple(sid for i, sid in enumerate(target_ids) if outliers.specimen[i])
+    flagged_specimens = tuple(sid for i, sid in enumerate(target_ids) if final["specimen_flags"][i])
     flags = {
         "flagged_specimens": list(flagged_specimens),
         "flagged_landmarks": {k: list(v) for k, v in flagged_landmarks.items()},
@@ -281,9 +509,7 @@ def landmark_workdir(
         ),
     }
     write_text_atomic(out_dir / "flags.json", json.dumps(flags, indent=1) + "\n")
-    _correspondence_picture(
-        out_dir, estimator, template_ids, target_ids, operators, meshes, descriptors
-    )
+    _correspondence_picture(out_dir, work, source, estimator, template_ids, target_ids, meshes)
     timings["write_seconds"] = time.perf_counter() - t0
     timings["total_seconds"] = time.perf_counter() - started
     run = {
@@ -294,13 +520,15 @@ def landmark_workdir(
         "descriptor_cache": source.tag,
         "config": config_to_dict(config),
         "shape_settings": config_to_dict(work.settings),
+        "executor": executor.describe(),
         "mesh_frame": mesh_frame,
         "output_frame": output_frame,
         "templates": list(template_ids),
         "targets": list(target_ids),
+        "reused_targets": len(reused),
         "unpaired_templates": list(unpaired),
         "skipped_targets": skipped,
-        "mirrored_maps": int(sum(int(np.sum(p.mirrored)) for p in predictions)),
+        "mirrored_maps": int(sum(o.n_mirrored for o in outcomes.values())),
         "timings": timings,
     }
     write_text_atomic(out_dir / "run.json", json.dumps(run, indent=1) + "\n")
@@ -320,51 +548,89 @@ def landmark_workdir(
         unpaired,
         timings,
         skipped,
+        reused,
     )
 
 
-def _write_outputs(out_dir, results, spread, landmark_flags, predictions, target_ids) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for sid, points in results.items():
-        write_mrk_json(out_dir / f"{sid}.mrk.json", points)
-        write_fcsv(out_dir / f"{sid}.fcsv", points)
-    write_landmark_csv(
-        out_dir / PREDICTIONS_CSV,
-        results,
-        extra_columns={"uncertainty_mm": spread, "flagged": landmark_flags},
-    )
-    write_tps(out_dir / "landmarks.tps", results)
-    write_morphologika(out_dir / "landmarks_morphologika.txt", results)
+def _final_pass(out_dir: Path, target_ids, job: LandmarkJob, config: LandmarkConfig) -> dict:
+    """Tables and cross-target flags from the per-target files (one target in memory at once,
+    plus the ``targets x landmarks`` arrays the tables need)."""
+    n, n_landmarks = len(target_ids), len(job.labels)
+    n_templates = len(job.template_index)
+    points = np.empty((n, n_landmarks, 3))
+    spread = np.empty((n, n_landmarks))
+    template_flags = np.zeros((n, n_templates, n_landmarks), dtype=bool)
     with atomic_path(out_dir / "estimates.npz", suffix=".npz") as tmp:
+        estimates = np.lib.format.open_memmap(
+            tmp.with_suffix(".estimates.npy"),
+            mode="w+",
+            dtype=np.float32,
+            shape=(n, n_templates, n_landmarks, 3),
+        )
+        map_error = np.empty((n, n_templates), dtype=np.float32)
+        mirrored = np.zeros((n, n_templates), dtype=bool)
+        for i, sid in enumerate(target_ids):
+            stored = _read_result(_result_path(out_dir, sid))
+            if stored is None:
+                raise LandmarkError(f"{_result_path(out_dir, sid)}: result missing; re-run")
+            points[i] = stored["points"]
+            spread[i] = stored["spread"]
+            template_flags[i] = stored["template_flags"]
+            estimates[i] = stored["estimates"]
+            map_error[i] = stored["map_error"]
+            mirrored[i] = stored["mirrored"]
+        estimates.flush()
         with open(tmp, "wb") as handle:
             np.savez_compressed(
                 handle,
                 targets=np.asarray(target_ids),
-                templates=np.asarray(predictions[0].template_names),
-                estimates=np.stack([p.estimates for p in predictions]).astype(np.float32),
-                map_error=np.stack([p.map_error for p in predictions]).astype(np.float32),
-                mirrored=np.stack([p.mirrored for p in predictions]),
+                templates=np.asarray(tuple(job.template_index)),
+                estimates=estimates,
+                map_error=map_error,
+                mirrored=mirrored,
             )
+        del estimates
+        tmp.with_suffix(".estimates.npy").unlink(missing_ok=True)
+    outliers = flag_outliers(spread, config.outlier_z)
+    results = {
+        sid: LandmarkSet(
+            points[i], job.labels, job.descriptions, coordinate_system=job.output_frame, name=sid
+        )
+        for i, sid in enumerate(target_ids)
+    }
+    write_landmark_csv(
+        out_dir / PREDICTIONS_CSV,
+        results,
+        extra_columns={"uncertainty_mm": spread, "flagged": outliers.landmark},
+    )
+    write_tps(out_dir / "landmarks.tps", results)
+    write_morphologika(out_dir / "landmarks_morphologika.txt", results)
+    return {
+        "landmark_flags": outliers.landmark,
+        "specimen_flags": outliers.specimen,
+        "suspicious": suspicious_template_landmarks(template_flags),
+    }
 
 
-def _correspondence_picture(
-    out_dir, estimator, template_ids, target_ids, operators, meshes, descriptors
-):
+def _correspondence_picture(out_dir, work, source, estimator, template_ids, target_ids, meshes):
     """Colour of the first template pulled to the first other target through the map (fig. 3)."""
     others = [sid for sid in target_ids if sid != template_ids[0]]
     if not others:
         return None
     from ..visualisation.render import correspondence_figure
 
-    target = others[0]
-    _, p2p = estimator.dense_maps(0, operators[target], descriptors[target])
-    template = template_ids[0]
+    target, template = others[0], template_ids[0]
+    operators = work.operators(target)
+    mesh = work.mesh(target)
+    matcher = estimator.matcher_
+    target_side = matcher.shape(operators, source.get(target, operators), estimator.random_state)
+    _, p2p = matcher.dense_map(estimator.sides_[0].spectral, target_side)
     return correspondence_figure(
         out_dir / "figures" / "correspondence.png",
         meshes[template].vertices,
         meshes[template].faces,
-        meshes[target].vertices,
-        meshes[target].faces,
+        mesh.vertices,
+        mesh.faces,
         p2p,
         titles=(f"template {template}", f"target {target}"),
     )

@@ -1,7 +1,10 @@
 """``morphvq prepare``: check, repair and decimate every mesh, then precompute its operators.
 
-One bad mesh never stops the others: it gets a one-line error naming the file and the
-reason, recorded in the manifest and the report.
+Each specimen is one pure task (:func:`prepare_specimen`: read, repair, decimate, write the
+prepared mesh, compute its operators, write its record), run by the executor on local
+processes or a Dask cluster. One bad mesh never stops the others: it gets a one-line error
+naming the file and the reason, in its record and the report. A re-run reuses every
+specimen whose input bytes and settings are unchanged (resume).
 """
 
 from __future__ import annotations
@@ -17,14 +20,20 @@ from pathlib import Path
 from ..atomic import ensure_writable_folder, write_text_atomic
 from ..config import DEFAULT_TARGET_VERTICES, ShapeSettings
 from ..errors import MeshError
-from ..geometry.batch import precompute_operators
+from ..executor import Executor, make_executor
 from ..geometry.cache import operator_cache_key
 from ..geometry.repair import prepare_mesh
 from ..io.meshes import read_mesh, write_mesh
 from ..io.specimens import find_meshes
 from .workdir import SpecimenRecord, WorkDir
 
-__all__ = ["PrepareSummary", "minimum_vertices", "prepare_folder"]
+__all__ = [
+    "PrepareSummary",
+    "PrepareTask",
+    "minimum_vertices",
+    "prepare_folder",
+    "prepare_specimen",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -35,10 +44,94 @@ class PrepareSummary:
     prepared: tuple[str, ...]
     reused: tuple[str, ...]
     failed: dict[str, str]
+    removed: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class PrepareTask:
+    """What every prepare task shares (sent once to each worker)."""
+
+    work_dir: str
+    settings: ShapeSettings
+    target_vertices: int | None
+    repair_manifold: bool = False
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def prepare_specimen(task: PrepareTask, item: tuple[str, str]) -> tuple[str, SpecimenRecord]:
+    """Prepare one specimen into the work folder; returns ``(status, record)``.
+
+    ``status`` is "reuse" (same input bytes and settings as a previous run), "prepared" or
+    "failed" (``record.error`` says why). Pure in the mesh file and the settings: safe to run
+    on any worker that sees the work folder.
+    """
+    specimen, source = item
+    path = Path(source)
+    work = WorkDir(task.work_dir)
+    work._settings, work.target_vertices = task.settings, task.target_vertices
+    try:
+        digest = _sha256(path)
+    except OSError as exc:
+        # One unreadable file (permissions, a vanished network share) never stops the rest.
+        reason = exc.strerror or type(exc).__name__
+        record = SpecimenRecord(specimen=specimen, source=str(path), source_sha256="")
+        record.error = f"{path}: cannot read the file ({reason}); fix its permissions"
+        logger.error("%s", record.error)
+        work.put(record)
+        return "failed", record
+    previous = work.record(specimen)
+    if (
+        previous is not None
+        and previous.ok
+        and previous.source_sha256 == digest
+        and (work.root / previous.mesh).exists()
+        and work.cache.path_for(previous.cache_key).exists()
+    ):
+        return "reuse", previous
+    record = SpecimenRecord(specimen=specimen, source=str(path.resolve()), source_sha256=digest)
+    settings = task.settings
+    try:
+        mesh = read_mesh(path, validate=False)
+        result = prepare_mesh(
+            mesh.vertices,
+            mesh.faces,
+            target_vertices=task.target_vertices or None,
+            source=str(path),
+            use_pymeshfix=task.repair_manifold,
+        )
+        minimum = minimum_vertices(settings)
+        if len(result.vertices) < minimum:
+            raise MeshError(
+                f"{path}: only {len(result.vertices)} vertices after repair; the spectral "
+                f"basis ({settings.n_basis} eigenfunctions) needs at least {minimum}. Use "
+                "a finer mesh (or a smaller ShapeSettings.n_basis)"
+            )
+        relative = f"meshes/{specimen}.ply"
+        write_mesh(work.root / relative, result.vertices, result.faces)
+        record.mesh = relative
+        record.repairs = [asdict(repair) for repair in result.repairs]
+        record.report_before = result.report_before.as_dict()
+        record.report_after = result.report_after.as_dict()
+        record.n_vertices, record.n_faces = len(result.vertices), len(result.faces)
+        for repair in result.repairs:
+            logger.info("%s: %s (%s)", path, repair.step, repair.reason)
+        prepared = read_mesh(work.root / relative)  # the bytes on disk define the cache key
+        key = operator_cache_key(prepared.vertices, prepared.faces, settings)
+        if not work.cache.path_for(key).exists():
+            work.cache.get_or_compute(prepared.vertices, prepared.faces, settings, source=str(path))
+        record.cache_key = key
+    except MeshError as exc:
+        record.error = str(exc).splitlines()[0]
+        logger.error("%s", record.error)
+    work.put(record)
+    return ("prepared" if record.ok else "failed"), record
 
 
 def prepare_folder(
@@ -49,7 +142,8 @@ def prepare_folder(
     settings: ShapeSettings = ShapeSettings(),
     id_pattern: str | None = None,
     repair_manifold: bool = False,
-    n_jobs: int | None = None,
+    n_jobs: int | None = -1,
+    executor: Executor | None = None,
     progress: Callable[[str, str], None] | None = None,
 ) -> PrepareSummary:
     """Prepare every mesh of ``mesh_dir`` into ``work_dir`` (resumable).
@@ -57,7 +151,7 @@ def prepare_folder(
     Parameters
     ----------
     mesh_dir : path
-        Folder of meshes (.ply .obj .stl .off .vtk .vtp).
+        Folder of meshes (.ply .obj .stl .off .vtk .vtp .vtu).
     work_dir : path
         Created if needed; see :class:`WorkDir` for the layout.
     target_vertices : int, optional
@@ -67,115 +161,67 @@ def prepare_folder(
         Regex whose first group is the specimen id (default: file stem minus common suffixes).
     repair_manifold : bool
         Use pymeshfix (the optional ``morphvq[repair]`` extra) for full manifold repair.
-    n_jobs : int, optional
-        Processes for the operator precomputation.
-    progress : callable(stage, specimen), optional
+    n_jobs : int
+        Local worker processes (scikit-learn's convention: -1 all available cores).
+    executor : Executor, optional
+        Overrides ``n_jobs`` (e.g. a :class:`~morphvq.executor.DaskExecutor`).
+    progress : callable(status, specimen), optional
+        Called as each specimen finishes ("reuse", "prepared" or "failed").
 
     Returns
     -------
     PrepareSummary
     """
     ensure_writable_folder(work_dir, "work folder (--work)")
-    work = WorkDir(work_dir)
-    work.initialise(settings, target_vertices)
     meshes = find_meshes(mesh_dir, pattern=id_pattern)
     if not meshes:
-        raise MeshError(f"{mesh_dir}: no mesh files found (.ply .obj .stl .off .vtk .vtp)")
+        raise MeshError(f"{mesh_dir}: no mesh files found (.ply .obj .stl .off .vtk .vtp .vtu)")
+    work = WorkDir(work_dir)
+    work.initialise(settings, target_vertices)
+    removed = _forget_deleted_inputs(work, Path(mesh_dir), set(meshes))
+    task = PrepareTask(str(work.root), settings, target_vertices, repair_manifold)
+    items = [(specimen, str(path)) for specimen, path in sorted(meshes.items())]
     prepared, reused = [], []
-    for specimen, path in sorted(meshes.items()):
-        try:
-            digest = _sha256(path)
-        except OSError as exc:
-            # One unreadable file (permissions, a vanished network share) never stops the rest.
-            reason = exc.strerror or type(exc).__name__
-            record = SpecimenRecord(specimen=specimen, source=str(path), source_sha256="")
-            record.error = f"{path}: cannot read the file ({reason}); fix its permissions"
-            logger.error("%s", record.error)
-            work.put(record)
-            prepared.append(specimen)
-            continue
-        previous = work.records.get(specimen)
-        if (
-            previous is not None
-            and previous.ok
-            and previous.source_sha256 == digest
-            and (work.root / previous.mesh).exists()
-        ):
-            reused.append(specimen)
+    owned = executor is None
+    executor = executor or make_executor(n_jobs)
+    try:
+        for _, (status, record) in executor.map_unordered(prepare_specimen, items, task):
+            (reused if status == "reuse" else prepared).append(record.specimen)
             if progress:
-                progress("reuse", specimen)
-            continue
-        record = SpecimenRecord(specimen=specimen, source=str(path.resolve()), source_sha256=digest)
-        try:
-            mesh = read_mesh(path, validate=False)
-            result = prepare_mesh(
-                mesh.vertices,
-                mesh.faces,
-                target_vertices=target_vertices or None,
-                source=str(path),
-                use_pymeshfix=repair_manifold,
-            )
-            minimum = minimum_vertices(settings)
-            if len(result.vertices) < minimum:
-                raise MeshError(
-                    f"{path}: only {len(result.vertices)} vertices after repair; the spectral "
-                    f"basis ({settings.n_basis} eigenfunctions) needs at least {minimum}. Use "
-                    "a finer mesh (or a smaller ShapeSettings.n_basis)"
-                )
-            relative = f"meshes/{specimen}.ply"
-            write_mesh(work.root / relative, result.vertices, result.faces)
-            record.mesh = relative
-            record.repairs = [asdict(repair) for repair in result.repairs]
-            record.report_before = result.report_before.as_dict()
-            record.report_after = result.report_after.as_dict()
-            record.n_vertices, record.n_faces = len(result.vertices), len(result.faces)
-            for repair in result.repairs:
-                logger.info("%s: %s (%s)", path, repair.step, repair.reason)
-        except MeshError as exc:
-            record.error = str(exc).splitlines()[0]
-            logger.error("%s", record.error)
-        work.put(record)
-        prepared.append(specimen)
-        if progress:
-            progress("mesh", specimen)
-
-    _precompute(work, n_jobs, progress)
+                progress(status, record.specimen)
+    finally:
+        if owned:
+            executor.close()
+    work = WorkDir(work_dir).load()  # the records the workers wrote
     _write_report(work)
-    summary = PrepareSummary(work.root, tuple(prepared), tuple(reused), work.failed())
-    return summary
+    return PrepareSummary(
+        work.root, tuple(sorted(prepared)), tuple(sorted(reused)), work.failed(), removed
+    )
+
+
+def _forget_deleted_inputs(work: WorkDir, mesh_dir: Path, current: set[str]) -> tuple[str, ...]:
+    """Drop records of meshes that came from ``mesh_dir`` and are no longer there.
+
+    Otherwise a mesh deleted from the input folder would still be landmarked from WORK.
+    Records from other input folders are kept (several folders may share one WORK).
+    """
+    folder = mesh_dir.resolve()
+    removed = []
+    for specimen, record in sorted(work.records.items()):
+        source = Path(record.source)
+        if specimen in current or source.parent != folder or source.exists():
+            continue
+        logger.warning(
+            "%s: %s is no longer in %s; removed from %s", specimen, source.name, mesh_dir, work.root
+        )
+        work.remove(specimen)
+        removed.append(specimen)
+    return tuple(removed)
 
 
 def minimum_vertices(settings: ShapeSettings) -> int:
     """Fewest vertices a mesh needs for the settings' spectral bases (twice the basis size)."""
     return 2 * max(settings.n_basis, settings.n_complex_basis)
-
-
-def _precompute(work: WorkDir, n_jobs: int | None, progress) -> None:
-    jobs = []
-    for specimen, record in sorted(work.records.items()):
-        if record.error is not None or record.mesh is None:
-            continue
-        mesh = read_mesh(work.root / record.mesh)  # the bytes on disk define the cache key
-        key = operator_cache_key(mesh.vertices, mesh.faces, work.settings)
-        if record.cache_key == key and work.cache.path_for(key).exists():
-            continue
-        jobs.append((specimen, mesh.vertices, mesh.faces))
-
-    def report(outcome) -> None:
-        record = work.records[outcome.name]
-        if outcome.error:
-            record.error = outcome.error.splitlines()[0]
-            logger.error("%s", record.error)
-        else:
-            record.cache_key = outcome.key
-        work.put(record)
-        if progress:
-            progress("operators", outcome.name)
-
-    if jobs:
-        precompute_operators(
-            jobs, work.cache.directory, work.settings, n_jobs=n_jobs, progress=report
-        )
 
 
 _REPORT_FIELDS = (

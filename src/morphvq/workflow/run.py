@@ -6,6 +6,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import LandmarkConfig, TrainConfig, config_from_dict, config_to_dict
+from ..errors import ConfigError
+from ..executor import Executor
+from ..io.specimens import find_landmark_files
 from .evaluate import evaluate_folder
 from .landmark import LandmarkSummary, landmark_workdir
 from .prepare import prepare_folder
@@ -34,6 +37,7 @@ def run_pipeline(
     learned: bool = True,
     train_config: TrainConfig = TrainConfig(),
     landmark_config: LandmarkConfig = LandmarkConfig(),
+    executor: Executor | None = None,
     progress=None,
 ) -> RunSummary:
     """The whole pipeline; ``OUT/`` gets the landmarks, ``OUT/work``, ``OUT/model.pt``, ``OUT/report``.
@@ -46,8 +50,18 @@ def run_pipeline(
     say = progress or (lambda message: None)
     out_dir = Path(out_dir)
     work = out_dir / "work"
+    # Inputs checked before minutes of preparing and training, not after.
+    for folder, what in (
+        (templates_dir, "--templates"),
+        (truth_dir, "--truth"),
+        (compare_dir, "--compare"),
+    ):
+        if folder is not None and not Path(folder).is_dir():
+            raise ConfigError(f"{folder}: the {what} folder does not exist")
+    if not find_landmark_files(templates_dir):
+        raise ConfigError(f"{templates_dir}: no landmark files (.fcsv, .mrk.json) for --templates")
     say(f"prepare {mesh_dir} -> {work}")
-    prepare_folder(mesh_dir, work, target_vertices=target_vertices)
+    prepare_folder(mesh_dir, work, target_vertices=target_vertices, executor=executor)
     model = None
     if learned:
         model = out_dir / "model.pt"
@@ -59,7 +73,7 @@ def run_pipeline(
         train_workdir(work, model, train_config, resume=model.exists())
     say(f"landmark -> {out_dir}")
     landmarks = landmark_workdir(
-        work, templates_dir, out_dir, model_path=model, config=landmark_config
+        work, templates_dir, out_dir, model_path=model, config=landmark_config, executor=executor
     )
     say("evaluate")
     summary = evaluate_folder(

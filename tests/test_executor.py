@@ -15,7 +15,7 @@ SCRIPT = textwrap.dedent(
     """
     import os, sys, time
     from concurrent.futures import ProcessPoolExecutor
-    from morphvq.parallel import worker_initializer
+    from morphvq.executor import worker_initializer
 
     def sleeper(_):
         time.sleep(120)
