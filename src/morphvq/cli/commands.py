@@ -292,3 +292,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     _say(f"model: {summary.model_path}")
     _say(f"report: {summary.report_html}")
     return 0
+
+
+from .shape_commands import cmd_shape_space  # noqa: E402,F401

@@ -165,6 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--descriptors", choices=("wks", "learned"), default="learned")
 
+    from .shape_commands import add_shape_space_parser
+
+    add_shape_space_parser(sub)
+
     p = sub.add_parser("config", help="print a verb's default settings as YAML (for --config)")
     p.add_argument("verb", choices=("prepare", "train", "landmark"), help="whose settings")
 
