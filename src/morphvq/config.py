@@ -142,15 +142,15 @@ class LandmarkConfig:
     zoomout_to: int = 100  # <= n_fmap_basis disables ZoomOut refinement
     zoomout_step: int = 5
     zoomout_samples: int = 1000  # vertices sampled per shape for ZoomOut (0: all)
-    transfer: str = "local_icp"  # "vertex", "barycentric", "local_rigid" or "local_icp"
+    transfer: str = "local_icp"  # a name in matching.transfer.TRANSFERS
     # Distances are fractions of the specimen size (median sqrt(surface area) of the templates;
     # 18.5 mm for the mandibles, so 0.081 is the 1.5 mm measured there), so any unit works.
     local_radius: float = 0.081  # neighbourhood of the local rigid fit
     patch_radius: float = 0.054  # template patch fitted by local ICP
     max_neighbors: int = 32  # template vertices per landmark in the local rigid fit
-    surface: str = "auto"  # "auto", "offset", "project" or "free" (see LandmarkTransfer)
+    surface: str = "auto"  # a name in matching.placement.SURFACE_MODES
     free_offset_spread: float = 0.0054  # "auto": offsets varying more than this stay free
-    combine: str = "median"  # "median", "geometric_median", "trimmed_mean", "weighted_median"
+    combine: str = "median"  # a name in matching.combine.COMBINERS
     n_templates: int = 30  # keep the 30 least distorted maps per target (0: all templates)
     preselect: int = 0  # map only this many spectrally closest templates per target (0: all)
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
@@ -163,11 +163,17 @@ class LandmarkConfig:
     random_state: int = 0
 
     def __post_init__(self) -> None:
-        _check_choice(
-            "transfer", self.transfer, ("vertex", "barycentric", "local_rigid", "local_icp")
-        )
-        _check_choice("surface", self.surface, ("auto", "offset", "project", "free"))
+        # The method names come from their registries (one place per kind).
+        from .matching.combine import COMBINERS
+        from .matching.placement import SURFACE_MODES
+        from .matching.transfer import TRANSFERS
+
+        _check_choice("transfer", self.transfer, TRANSFERS.choices())
+        _check_choice("surface", self.surface, SURFACE_MODES.choices())
+        _check_choice("combine", self.combine, COMBINERS.choices())
         _check_choice("symmetry", self.symmetry, ("auto", "off"))
+        if self.n_jobs == 0:
+            raise ConfigError("LandmarkConfig.n_jobs=0: use -1 for all cores, or N >= 1")
         for name in ("n_fmap_basis", "zoomout_step", "max_neighbors"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"LandmarkConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -187,11 +193,6 @@ class LandmarkConfig:
                     f"LandmarkConfig.{name}={value!r}: a fraction of the specimen size, "
                     "expected between 0 and 1"
                 )
-        _check_choice(
-            "combine",
-            self.combine,
-            ("median", "geometric_median", "trimmed_mean", "weighted_median"),
-        )
 
 
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:

@@ -64,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(tcp://host:8786), a scheduler JSON file, or 'local' for a LocalCluster of --jobs "
         "workers here; folders must be visible to every worker",
     )
+    from ..io.meshes import MESH_FORMATS
+
     add_parser = sub.add_parser
 
     def add_verb(name: str, scales: bool = False, **kwargs):
@@ -76,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         "prepare", scales=True, help="check, repair, decimate meshes and precompute operators"
     )
     p.add_argument(
-        "mesh_dir", type=Path, help="folder of meshes (.ply .obj .stl .off .vtk .vtp .vtu)"
+        "mesh_dir", type=Path, help=f"folder of meshes ({' '.join(MESH_FORMATS)})"
     )
     p.add_argument("--work", type=Path, required=True, help="work directory to create or resume")
     p.add_argument(
@@ -116,13 +118,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--targets", nargs="*", default=None, help="ids to landmark (default: all)")
     p.add_argument("--id-pattern", default=None)
     p.add_argument("--config", type=Path, default=None, help="YAML with LandmarkConfig fields")
+    from ..matching.combine import COMBINERS
+    from ..matching.transfer import TRANSFERS
+
     p.add_argument(
-        "--transfer", choices=("vertex", "barycentric", "local_rigid", "local_icp"), default=None
+        "--transfer",
+        choices=TRANSFERS.choices(),
+        default=None,
+        help=f"how landmarks follow the map (default local_icp): {TRANSFERS.describe()}",
     )
     p.add_argument(
         "--combine",
-        choices=("median", "geometric_median", "trimmed_mean", "weighted_median"),
+        choices=COMBINERS.choices(),
         default=None,
+        help=f"how template estimates are combined (default median): {COMBINERS.describe()}",
     )
     p.add_argument(
         "--n-templates",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,8 +19,11 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import MeshError
+from ..registry import Registry
 
 __all__ = [
+    "MESH_FORMATS",
+    "MeshFormat",
     "SUPPORTED_MESH_EXTENSIONS",
     "MeshData",
     "read_mesh",
@@ -29,12 +33,24 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_TRIMESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off")
-_MESHIO_EXTENSIONS = (".vtk", ".vtu")
-_VTK_EXTENSIONS = (".vtp",)
-SUPPORTED_MESH_EXTENSIONS: tuple[str, ...] = (
-    _TRIMESH_EXTENSIONS + _MESHIO_EXTENSIONS + _VTK_EXTENSIONS
-)
+
+@dataclass(frozen=True)
+class MeshFormat:
+    """How one file extension is read and written (an entry of :data:`MESH_FORMATS`).
+
+    ``read(path) -> (vertices, faces)``; ``write(path, vertices, faces)``;
+    ``requires(path)`` checks optional dependencies before a temporary file is made;
+    ``merge_corners``: the format stores each triangle's corners separately (STL).
+    """
+
+    read: Callable[[Path], tuple[np.ndarray, np.ndarray]]
+    write: Callable[[Path, np.ndarray, np.ndarray], None]
+    requires: Callable[[Path], object] | None = None
+    merge_corners: bool = False
+
+
+#: extension -> MeshFormat; every reader, writer and extension list reads this table.
+MESH_FORMATS = Registry("mesh format")
 
 # What the parsers raise on malformed input; anything else is a bug and should propagate.
 _PARSE_ERRORS = (
@@ -207,21 +223,17 @@ def read_mesh(path: str | os.PathLike, validate: bool = True) -> MeshData:
         raise MeshError(f"{path}: mesh file not found; check the path and the folder name")
     if path.is_dir():
         raise MeshError(f"{path}: is a folder, not a mesh file; pass one of the files inside it")
-    if extension not in SUPPORTED_MESH_EXTENSIONS:
+    if extension not in MESH_FORMATS:
         raise MeshError(
             f"{path}: unsupported mesh extension {extension or '(none)'!r}; "
-            f"supported: {', '.join(SUPPORTED_MESH_EXTENSIONS)}. Convert the file (e.g. with "
+            f"supported: {', '.join(MESH_FORMATS)}. Convert the file (e.g. with "
             "MeshLab or Slicer) to one of these"
         )
     if path.stat().st_size == 0:
         raise MeshError(f"{path}: the file is empty (0 bytes); re-export the mesh")
-    if extension in _TRIMESH_EXTENSIONS:
-        vertices, faces = _read_with_trimesh(path, extension)
-    elif extension in _MESHIO_EXTENSIONS:
-        vertices, faces = _read_with_meshio(path)
-    else:
-        vertices, faces = _read_with_vtk(path)
-    if extension == ".stl":
+    file_format = MESH_FORMATS[extension]
+    vertices, faces = file_format.read(path)
+    if file_format.merge_corners:
         n_corners = len(vertices)
         vertices, faces = merge_coincident_vertices(vertices, faces)
         logger.info(
@@ -278,27 +290,19 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray)
     """
     path = Path(path)
     extension = _extension(path)
-    if extension not in SUPPORTED_MESH_EXTENSIONS:
+    if extension not in MESH_FORMATS:
         raise MeshError(
             f"{path}: cannot write mesh extension {extension or '(none)'!r}; "
-            f"choose one of {', '.join(SUPPORTED_MESH_EXTENSIONS)}"
+            f"choose one of {', '.join(MESH_FORMATS)}"
         )
     validate_mesh_arrays(vertices, faces, path)
-    if extension in _VTK_EXTENSIONS:
-        _import_vtk(path)  # fail before creating a temporary file, naming the real path
+    file_format = MESH_FORMATS[extension]
+    if file_format.requires is not None:
+        file_format.requires(path)  # fail before creating a temporary file, naming the real path
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
-    writers = {
-        ".ply": _write_ply,
-        ".obj": _write_obj,
-        ".off": _write_off,
-        ".stl": _write_stl,
-        ".vtk": _write_meshio,
-        ".vtu": _write_meshio,
-        ".vtp": _write_vtp,
-    }
     with atomic_path(path) as tmp:
-        writers[extension](tmp, vertices, faces)
+        file_format.write(tmp, vertices, faces)
     return path
 
 
@@ -542,3 +546,34 @@ def _write_vtp(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     writer.SetInputData(data)
     if writer.Write() != 1:
         raise MeshError(f"{path}: VTK failed to write the file; check the folder is writable")
+
+
+def _trimesh_reader(extension: str):
+    return lambda path: _read_with_trimesh(path, extension)
+
+
+for _extension_name, _writer in (
+    (".ply", _write_ply),
+    (".obj", _write_obj),
+    (".stl", _write_stl),
+    (".off", _write_off),
+):
+    MESH_FORMATS.register(
+        _extension_name,
+        "via trimesh",
+        MeshFormat(
+            _trimesh_reader(_extension_name), _writer, merge_corners=_extension_name == ".stl"
+        ),
+    )
+MESH_FORMATS.register(
+    ".vtk", "VTK legacy, via meshio", MeshFormat(_read_with_meshio, _write_meshio)
+)
+MESH_FORMATS.register(
+    ".vtu", "VTK XML unstructured, via meshio", MeshFormat(_read_with_meshio, _write_meshio)
+)
+MESH_FORMATS.register(
+    ".vtp",
+    "VTK XML polydata, via the optional vtk package",
+    MeshFormat(_read_with_vtk, _write_vtp, _import_vtk),
+)
+SUPPORTED_MESH_EXTENSIONS: tuple[str, ...] = MESH_FORMATS.choices()

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import LandmarkError, MeshError, MorphvqError
-from .meshes import SUPPORTED_MESH_EXTENSIONS
+from .meshes import MESH_FORMATS
 
 __all__ = [
     "LANDMARK_EXTENSIONS",
@@ -176,7 +176,7 @@ def find_meshes(folder: str | os.PathLike, pattern: str | None = None) -> dict[s
     MeshError
         The folder is missing, or two files map to the same id (both are named).
     """
-    return _collect(folder, SUPPORTED_MESH_EXTENSIONS, pattern, "mesh", MeshError)
+    return _collect(folder, MESH_FORMATS.choices(), pattern, "mesh", MeshError)
 
 
 def find_landmark_files(folder: str | os.PathLike, pattern: str | None = None) -> dict[str, Path]:

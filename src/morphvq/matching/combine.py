@@ -11,7 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..registry import Registry
+
 __all__ = [
+    "COMBINERS",
     "COMBINE_METHODS",
     "combine_estimates",
     "estimate_outliers",
@@ -20,15 +23,54 @@ __all__ = [
     "suspicious_template_landmarks",
 ]
 
-COMBINE_METHODS = ("median", "geometric_median", "trimmed_mean", "weighted_median")
 _MAD_TO_STD = 1.4826
+
+#: name -> ``f(estimates, valid, filled, median, weights, trim, iterations) -> (L, 3) points``
+COMBINERS = Registry("combine method")
 
 
 def _check_method(method: str) -> None:
-    if method not in COMBINE_METHODS:
-        raise ValueError(
-            f"combine method {method!r} is not one of {', '.join(map(repr, COMBINE_METHODS))}"
-        )
+    COMBINERS.check(method)
+
+
+@COMBINERS.register("median", "coordinate-wise median (the paper's)")
+def _median(estimates, valid, filled, median, weights, trim, iterations):
+    return median
+
+
+@COMBINERS.register("geometric_median", "L1 median (Weiszfeld iterations)")
+def _geometric_median(estimates, valid, filled, median, weights, trim, iterations):
+    points = median.copy()
+    for _ in range(iterations):
+        distance = np.maximum(np.linalg.norm(filled - points, axis=2), 1e-9)
+        inverse = weights / distance
+        updated = np.einsum("tl,tld->ld", inverse, filled) / inverse.sum(0)[:, None]
+        if np.max(np.abs(updated - points)) < 1e-9:
+            return updated
+        points = updated
+    return points
+
+
+@COMBINERS.register("trimmed_mean", "mean of the estimates nearest the median")
+def _trimmed_mean(estimates, valid, filled, median, weights, trim, iterations):
+    distance = np.linalg.norm(filled - median, axis=2)
+    distance = np.where(valid, distance, np.inf)
+    keep_count = np.maximum(1, np.ceil((1.0 - trim) * valid.sum(0)).astype(int))
+    rank = np.argsort(np.argsort(distance, axis=0), axis=0)
+    kept = (rank < keep_count[None]) & valid
+    kept_weights = weights * kept
+    kept_weights = np.where(kept_weights.sum(0) > 0, kept_weights, kept.astype(float))
+    return np.einsum("tl,tld->ld", kept_weights, filled) / kept_weights.sum(0)[:, None]
+
+
+@COMBINERS.register("weighted_median", "coordinate-wise median weighted by map quality")
+def _weighted_median_method(estimates, valid, filled, median, weights, trim, iterations):
+    return _weighted_median(
+        np.where(valid[..., None], estimates, np.inf), np.repeat(weights[..., None], 3, 2)
+    )
+
+
+COMBINE_METHODS = COMBINERS  # the names, for ``in`` checks and listings
 
 
 def _weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -96,31 +138,7 @@ def combine_estimates(
     weights = np.where(valid, np.clip(weights, 0.0, None), 0.0)
     filled = np.where(valid[..., None], estimates, 0.0)
     median = np.nanmedian(np.where(valid[..., None], estimates, np.nan), axis=0)
-    if method == "median":
-        points = median
-    elif method == "weighted_median":
-        points = _weighted_median(
-            np.where(valid[..., None], estimates, np.inf), np.repeat(weights[..., None], 3, 2)
-        )
-    elif method == "trimmed_mean":
-        distance = np.linalg.norm(filled - median, axis=2)
-        distance = np.where(valid, distance, np.inf)
-        keep_count = np.maximum(1, np.ceil((1.0 - trim) * valid.sum(0)).astype(int))
-        rank = np.argsort(np.argsort(distance, axis=0), axis=0)
-        kept = (rank < keep_count[None]) & valid
-        kept_weights = weights * kept
-        kept_weights = np.where(kept_weights.sum(0) > 0, kept_weights, kept.astype(float))
-        points = np.einsum("tl,tld->ld", kept_weights, filled) / kept_weights.sum(0)[:, None]
-    else:
-        points = median.copy()
-        for _ in range(iterations):
-            distance = np.maximum(np.linalg.norm(filled - points, axis=2), 1e-9)
-            inverse = weights / distance
-            updated = np.einsum("tl,tld->ld", inverse, filled) / inverse.sum(0)[:, None]
-            if np.max(np.abs(updated - points)) < 1e-9:
-                points = updated
-                break
-            points = updated
+    points = COMBINERS[method](estimates, valid, filled, median, weights, trim, iterations)
     distance = np.where(valid, np.linalg.norm(filled - points, axis=2), np.nan)
     return points, np.nanmedian(distance, axis=0)
 

@@ -265,10 +265,7 @@ class LandmarkTransfer(ParamsMixin):
     def _check_params(self) -> None:
         check_transfer(self.transfer)
         _check_method(self.combine)
-        if self.surface not in SURFACE_MODES:
-            raise ValueError(
-                f"surface={self.surface!r} is not one of {', '.join(map(repr, SURFACE_MODES))}"
-            )
+        SURFACE_MODES.check(self.surface)
         if self.symmetry not in ("auto", "off"):
             raise ValueError(f"symmetry={self.symmetry!r} is not one of 'auto', 'off'")
         if self.extrinsic not in ("auto", "on", "off"):
@@ -425,7 +422,7 @@ class LandmarkTransfer(ParamsMixin):
                 template,
                 target.vertices_mm[image],
                 self.transfer,
-                target_tree=target.surface.tree if self.transfer == "local_icp" else None,
+                target_tree=target.surface.tree,
             )
             # With the extrinsic refinement, the deformed template's fit ranks templates.
             map_error[i] = fit if extrinsic and self.rank_by_fit else orthogonality_error(fmap)

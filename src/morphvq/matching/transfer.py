@@ -22,22 +22,34 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..registry import Registry
 from .surface import MeshSurface, SurfacePoint
 
 __all__ = [
     "TRANSFERS",
+    "TransferOptions",
     "TemplateLandmarks",
     "weighted_rigid_fit",
     "apply_rigid",
     "transfer_landmarks",
 ]
 
-TRANSFERS = ("vertex", "barycentric", "local_rigid", "local_icp")
+#: name -> ``f(template, mapped_mm, options: TransferOptions) -> (..., L, 3) points``
+TRANSFERS = Registry("transfer")
 
 
 def check_transfer(transfer: str) -> None:
-    if transfer not in TRANSFERS:
-        raise ValueError(f"transfer={transfer!r} is not one of {', '.join(map(repr, TRANSFERS))}")
+    TRANSFERS.check(transfer)
+
+
+@dataclass(frozen=True)
+class TransferOptions:
+    """Settings a transfer method may use (each ignores what it does not need)."""
+
+    robust_iterations: int = 1
+    target_tree: cKDTree | None = None
+    icp_iterations: int = 8
+    icp_anchor: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -223,7 +235,7 @@ def transfer_landmarks(
     mapped_mm : (..., q, 3) float
         Target positions (mm) of ``template.query_vertices`` under the correspondence; leading
         axes (e.g. several targets) are carried through.
-    transfer : {"vertex", "barycentric", "local_rigid"}
+    transfer : str, a name in :data:`TRANSFERS`
     target_surface : MeshSurface, optional
         When given (and no leading axes), results are projected onto it; ``"vertex"`` results
         already lie on vertices.
@@ -245,43 +257,63 @@ def transfer_landmarks(
     ValueError
         For an unknown ``transfer``.
     """
-    check_transfer(transfer)
-    mapped_mm = np.asarray(mapped_mm, dtype=np.float64)
-    if transfer == "vertex":
-        return mapped_mm[..., template.local_index(template.nearest_vertex), :]
-    if transfer == "barycentric":
-        corners = mapped_mm[..., template.local_index(template.corner_vertices), :]
-        points = np.einsum("lk,...lkd->...ld", template.surface.barycentric, corners)
-    else:
-        images = mapped_mm[..., template.local_index(template.neighborhood), :]  # (..., L, m, 3)
-        source = np.broadcast_to(template.neighborhood_mm, images.shape)
-        weights = np.broadcast_to(template.neighborhood_weights, images.shape[:-1]).copy()
-        rotation, translation = weighted_rigid_fit(source, images, weights)
-        for _ in range(max(0, int(robust_iterations))):
-            predicted = apply_rigid(rotation[..., None, :, :], translation[..., None, :], source)
-            residual = np.linalg.norm(predicted - images, axis=-1)
-            masked = np.where(weights > 0, residual, np.nan)
-            typical = np.nanmedian(masked, axis=-1, keepdims=True)
-            weights = np.where(residual <= 3.0 * typical + 1e-9, weights, 0.0)
-            rotation, translation = weighted_rigid_fit(source, images, weights)
-        if transfer == "local_icp":
-            if target_tree is None or images.ndim != 3:
-                raise ValueError("local_icp needs target_tree and one target (no leading axes)")
-            rotation, translation = _refine_icp(
-                template,
-                source,
-                images,
-                weights,
-                rotation,
-                translation,
-                target_tree,
-                icp_iterations,
-                icp_anchor,
-            )
-        points = apply_rigid(rotation, translation, template.landmarks_mm)
+    options = TransferOptions(robust_iterations, target_tree, icp_iterations, icp_anchor)
+    points = TRANSFERS[transfer](template, np.asarray(mapped_mm, dtype=np.float64), options)
     if target_surface is not None and points.ndim == 2:
         points = target_surface.project(points)[0]
     return points
+
+
+@TRANSFERS.register("vertex", "the image of the landmark's nearest template vertex")
+def _vertex_transfer(template, mapped_mm, options):
+    return mapped_mm[..., template.local_index(template.nearest_vertex), :]
+
+
+@TRANSFERS.register("barycentric", "the images of its face's corners, barycentric weights")
+def _barycentric_transfer(template, mapped_mm, options):
+    corners = mapped_mm[..., template.local_index(template.corner_vertices), :]
+    return np.einsum("lk,...lkd->...ld", template.surface.barycentric, corners)
+
+
+def _local_fit(template, mapped_mm, options):
+    """Robust rigid fit of each landmark's template neighbourhood onto its image."""
+    images = mapped_mm[..., template.local_index(template.neighborhood), :]  # (..., L, m, 3)
+    source = np.broadcast_to(template.neighborhood_mm, images.shape)
+    weights = np.broadcast_to(template.neighborhood_weights, images.shape[:-1]).copy()
+    rotation, translation = weighted_rigid_fit(source, images, weights)
+    for _ in range(max(0, int(options.robust_iterations))):
+        predicted = apply_rigid(rotation[..., None, :, :], translation[..., None, :], source)
+        residual = np.linalg.norm(predicted - images, axis=-1)
+        masked = np.where(weights > 0, residual, np.nan)
+        typical = np.nanmedian(masked, axis=-1, keepdims=True)
+        weights = np.where(residual <= 3.0 * typical + 1e-9, weights, 0.0)
+        rotation, translation = weighted_rigid_fit(source, images, weights)
+    return rotation, translation, source, images, weights
+
+
+@TRANSFERS.register("local_rigid", "a rigid fit of the landmark's neighbourhood to its image")
+def _local_rigid_transfer(template, mapped_mm, options):
+    rotation, translation, *_ = _local_fit(template, mapped_mm, options)
+    return apply_rigid(rotation, translation, template.landmarks_mm)
+
+
+@TRANSFERS.register("local_icp", "local_rigid, then ICP of the landmark's patch onto the target")
+def _local_icp_transfer(template, mapped_mm, options):
+    rotation, translation, source, images, weights = _local_fit(template, mapped_mm, options)
+    if options.target_tree is None or images.ndim != 3:
+        raise ValueError("local_icp needs target_tree and one target (no leading axes)")
+    rotation, translation = _refine_icp(
+        template,
+        source,
+        images,
+        weights,
+        rotation,
+        translation,
+        options.target_tree,
+        options.icp_iterations,
+        options.icp_anchor,
+    )
+    return apply_rigid(rotation, translation, template.landmarks_mm)
 
 
 def _refine_icp(template, source, images, weights, rotation, translation, tree, iterations, anchor):

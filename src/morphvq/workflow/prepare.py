@@ -23,7 +23,7 @@ from ..errors import MeshError
 from ..executor import Executor, make_executor
 from ..geometry.cache import operator_cache_key
 from ..geometry.repair import prepare_mesh
-from ..io.meshes import read_mesh, write_mesh
+from ..io.meshes import MESH_FORMATS, read_mesh, write_mesh
 from ..io.specimens import find_meshes
 from .workdir import SpecimenRecord, WorkDir
 
@@ -175,7 +175,7 @@ def prepare_folder(
     ensure_writable_folder(work_dir, "work folder (--work)")
     meshes = find_meshes(mesh_dir, pattern=id_pattern)
     if not meshes:
-        raise MeshError(f"{mesh_dir}: no mesh files found (.ply .obj .stl .off .vtk .vtp .vtu)")
+        raise MeshError(f"{mesh_dir}: no mesh files found ({' '.join(MESH_FORMATS)})")
     work = WorkDir(work_dir)
     work.initialise(settings, target_vertices)
     removed = _forget_deleted_inputs(work, Path(mesh_dir), set(meshes))
