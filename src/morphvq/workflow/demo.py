@@ -12,6 +12,7 @@ from ..geometry.synthetic import write_synthetic_dataset
 from .evaluate import evaluate_folder
 from .landmark import landmark_workdir
 from .prepare import prepare_folder
+from .shape_space import shape_space_folder
 from .train import train_workdir
 
 __all__ = ["DemoSummary", "run_demo", "DEMO_TRAIN_CONFIG"]
@@ -30,6 +31,7 @@ class DemoSummary:
     mean_rmse_mm: float
     baseline_mean_rmse_mm: float
     seconds: float
+    shape_space_html: Path | None = None
 
 
 def run_demo(
@@ -43,6 +45,8 @@ def run_demo(
     progress=None,
 ) -> DemoSummary:
     """Generate specimens, prepare, train, landmark leave-one-out, evaluate; return the report.
+
+    The shape space of the learned predictions goes to ``report/shape_space/index.html``.
 
     Both the trained model and the untrained WKS baseline landmark every specimen from all the
     others, and the report compares the two against the generator's exact landmarks.
@@ -80,6 +84,8 @@ def run_demo(
         compare_name="untrained WKS",
         mesh_dir=work / "meshes",
     )
+    say("shape space (GPA + PCA) of the predicted landmarks")
+    shape_space = shape_space_folder(out_dir / "landmarks", out_dir / "report" / "shape_space")
     results = summary.results
     return DemoSummary(
         out_dir,
@@ -88,4 +94,5 @@ def run_demo(
         results["morphvq"].mean_mm,
         results["untrained WKS"].mean_mm,
         time.perf_counter() - started,
+        shape_space.report_html,
     )
