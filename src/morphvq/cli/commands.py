@@ -294,4 +294,4 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-from .shape_commands import cmd_shape_space  # noqa: E402,F401
+from .shape_commands import cmd_semilandmarks, cmd_shape_space  # noqa: E402,F401

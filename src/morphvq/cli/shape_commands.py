@@ -1,15 +1,18 @@
-"""Sub-commands on landmark configurations: ``shape-space`` (parser and handler together)."""
+"""Sub-commands on landmark configurations: ``shape-space`` and ``semilandmarks``.
+
+Parsers and handlers live together here; `add_shape_space_parser` registers both verbs.
+"""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-__all__ = ["add_shape_space_parser", "cmd_shape_space"]
+__all__ = ["add_shape_space_parser", "cmd_semilandmarks", "cmd_shape_space"]
 
 
 def add_shape_space_parser(sub) -> argparse.ArgumentParser:
-    """Register ``morphvq shape-space OUT --report DIR`` on the verbs' subparsers."""
+    """Register ``shape-space OUT --report DIR`` and ``semilandmarks`` on the subparsers."""
     p = sub.add_parser(
         "shape-space",
         help="GPA + PCA of a landmark folder: PC scores, sizes, outliers, pictures (R-readable CSV)",
@@ -23,7 +26,56 @@ def add_shape_space_parser(sub) -> argparse.ArgumentParser:
         default=None,
         help="flag Procrustes distances with a robust z above this (default 3.5)",
     )
+    _add_semilandmarks_parser(sub)
     return p
+
+
+def _add_semilandmarks_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "semilandmarks",
+        help="evenly spaced points on a reference, carried to every specimen's surface",
+    )
+    p.add_argument("work_dir", type=Path, help="work directory made by `morphvq prepare`")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", type=Path, help="trained model (.pt)")
+    source.add_argument("--descriptors", choices=("wks",), help="untrained baseline descriptors")
+    p.add_argument("--reference", required=True, help="specimen id the points are sampled on")
+    p.add_argument("--out", type=Path, required=True, help="folder for <id>.mrk.json files")
+    p.add_argument(
+        "--points", type=int, default=500, help="semilandmarks per specimen (default 500)"
+    )
+    p.add_argument(
+        "--fixed",
+        type=Path,
+        default=None,
+        help="landmark folder (`morphvq landmark --out`) whose landmarks come first in each file",
+    )
+    p.add_argument("--targets", nargs="*", default=None, help="ids to carry to (default: all)")
+    p.add_argument("--config", type=Path, default=None, help="YAML with LandmarkConfig fields")
+    return p
+
+
+def cmd_semilandmarks(args: argparse.Namespace) -> int:
+    from ..config import LandmarkConfig, load_yaml_config
+    from ..workflow.semilandmarks import semilandmark_workdir
+
+    config = load_yaml_config(LandmarkConfig, args.config) if args.config else LandmarkConfig()
+    summary = semilandmark_workdir(
+        args.work_dir,
+        args.reference,
+        args.out,
+        n_points=args.points,
+        model_path=args.model,
+        targets=args.targets,
+        fixed_dir=args.fixed,
+        config=config,
+    )
+    print(
+        f"{len(summary.reference_vertices)} semilandmarks on {len(summary.specimens)} specimens "
+        f"({summary.seconds_per_specimen:.2f} s per specimen)"
+    )
+    print(f"landmarks: {summary.out_dir}")
+    return 0
 
 
 def cmd_shape_space(args: argparse.Namespace) -> int:
