@@ -115,6 +115,10 @@ class TrainConfig:
     n_soft_samples: int = 1000  # vertices sampled for the soft point maps (as measured)
     mirror_probability: float = 0.5
     gradient_clip: float = 1.0
+    # Held-out shapes scored with the unsupervised loss after every epoch; the model file then
+    # holds the weights of the best epoch. 0: no validation (every shape trains; the measured
+    # default, see benchmarks/RESULTS.md).
+    validation_shapes: int = 0
     random_state: int = 0
     device: str = "auto"  # "auto", "cpu" or "cuda"
     threads: int = 0  # torch intra-op threads; 0 leaves torch's default
@@ -127,6 +131,10 @@ class TrainConfig:
             raise ConfigError("TrainConfig.epochs must be >= 1 and batch_shapes >= 2")
         if self.steps_per_epoch < 0:
             raise ConfigError("TrainConfig.steps_per_epoch must be >= 0 (0: from the pairs)")
+        if self.validation_shapes < 0 or self.validation_shapes == 1:
+            raise ConfigError(
+                "TrainConfig.validation_shapes must be 0 (none) or >= 2 (pairs are scored)"
+            )
         for name in ("n_fmap_basis", "n_complex_fmap_basis", "n_soft_samples"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -198,3 +198,59 @@ def test_too_few_shapes_or_eigenpairs_are_config_errors(train_operators, shape_s
             shape_settings,
             tmp_path / "m.ckpt",
         )
+
+
+def test_validation_keeps_the_best_epoch_and_the_scheduler_is_saved(shape_settings, tmp_path):
+    from tests.nn.conftest import _operators
+
+    operators = [_operators(index, 500) for index in range(6)]
+    network = NetworkConfig(width=8, n_blocks=1, out_channels=8, n_diffusion_basis=40)
+    config = _config(network, epochs=3, validation_shapes=2, lr_start=2e-3)
+    result = train_model(
+        operators, config, shape_settings, tmp_path / "m.ckpt", log_path=tmp_path / "log.jsonl"
+    )
+    rows = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    scores = [r["validation"] for r in rows if "validation" in r]
+    assert len(scores) == 3 and all(np.isfinite(scores))
+    assert result.best_validation_loss == pytest.approx(min(scores))
+    assert result.best_epoch == 1 + int(np.argmin(scores))
+    state = load_checkpoint(tmp_path / "m.ckpt")
+    assert state["scheduler"]["last_epoch"] == result.steps  # torch's LambdaLR state
+    assert state["best"]["epoch"] == result.best_epoch
+    model, _ = load_model(tmp_path / "m.ckpt")
+    for name, tensor in model.state_dict().items():  # the file serves the best weights
+        assert torch.equal(tensor, state["best"]["model"][name]), name
+    with pytest.raises(ConfigError, match="validation_shapes"):
+        TrainConfig(validation_shapes=1)
+    with pytest.raises(ConfigError, match="fewer than batch_shapes"):
+        train_model(
+            operators[:4], _config(network, validation_shapes=2), shape_settings, tmp_path / "x"
+        )
+
+
+def test_training_is_the_same_in_metres_and_millimetres(shape_settings, tmp_path):
+    """Operators are computed on the unit-area shape: the unit must not change training."""
+    from morphvq.geometry.precompute import compute_operators
+    from morphvq.geometry.synthetic import make_specimen
+
+    network = NetworkConfig(width=8, n_blocks=1, out_channels=8, n_diffusion_basis=40)
+    config = _config(network, epochs=1, steps_per_epoch=4)
+    losses = {}
+    for unit, scale in (("mm", 1.0), ("m", 1e-3)):
+        operators = []
+        for index in range(4):
+            specimen = make_specimen(index, n_vertices=500, random_state=0)
+            operators.append(
+                compute_operators(specimen.vertices * scale, specimen.faces, shape_settings)
+            )
+        steps = []
+        train_model(
+            operators,
+            config,
+            shape_settings,
+            tmp_path / f"{unit}.ckpt",
+            progress=lambda p, steps=steps: steps.append(p.loss),
+        )
+        losses[unit] = steps
+    assert all(np.isfinite(losses["m"]))
+    np.testing.assert_allclose(losses["m"], losses["mm"], rtol=1e-3)

@@ -63,7 +63,10 @@ def load_model(
             float(state["final_loss"]),
         )
         model = DiffusionNet(network, metadata.in_channels)
-        model.load_state_dict(state["model"])
+        # With validation, the model file serves the best epoch's weights (the last epoch's
+        # stay in "model", for resuming).
+        best = state.get("best") or {}
+        model.load_state_dict(best.get("model") or state["model"])
     except (KeyError, ConfigError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: checkpoint content does not match a model ({exc})") from exc
     return model.to(device).eval(), metadata

@@ -2,11 +2,14 @@
 
 Each step draws ``m = batch_shapes`` distinct shapes, computes their descriptors once and uses
 all ``m (m - 1)`` ordered pairs. The learning rate decays linearly per step from ``lr_start``
-to ``lr_end``; the soft-map sharpness ``alpha`` rises linearly per epoch from ``alpha_start``
-to ``alpha_end``. After every epoch the full state (model, optimizer, schedule, epoch, step,
-numpy/torch/python RNG states, configs) is written atomically to ``out_path``; ``resume=True``
-continues from it exactly as if the run had not been interrupted. The same file is the saved
-model (:func:`morphvq.nn.features.load_model`).
+to ``lr_end`` (``torch.optim.lr_scheduler.LambdaLR``); the soft-map sharpness ``alpha`` rises
+linearly per epoch from ``alpha_start`` to ``alpha_end``. With ``validation_shapes`` > 0 those
+shapes are held out and scored with the unsupervised loss over all their pairs after every
+epoch; the model weights of the best epoch are what the model file serves. After every epoch
+the full state (model, best model, optimizer, scheduler, epoch, step, numpy/torch/python RNG
+states, configs) is written atomically to ``out_path``; ``resume=True`` continues from it
+exactly as if the run had not been interrupted. The same file is the saved model
+(:func:`morphvq.nn.features.load_model`).
 """
 
 from __future__ import annotations
@@ -71,6 +74,8 @@ class TrainResult:
     seconds: float
     device: str
     log_path: Path | None
+    best_validation_loss: float | None = None  # with validation_shapes > 0
+    best_epoch: int | None = None  # 1-based epoch whose weights the model file serves
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -154,6 +159,19 @@ class Trainer:
         device = resolve_device(config.device)
         out_path = Path(out_path)
         shapes = self._prepare(operators_list, device)
+        validation: list = []
+        if config.validation_shapes:
+            if len(shapes) - config.validation_shapes < config.batch_shapes:
+                raise ConfigError(
+                    f"{len(shapes)} shapes leave fewer than batch_shapes={config.batch_shapes} "
+                    f"for training after validation_shapes={config.validation_shapes}"
+                )
+            # Every k-th shape is held out: deterministic, and spread over the collection.
+            held = set(
+                np.linspace(0, len(shapes) - 1, config.validation_shapes).round().astype(int)
+            )
+            validation = [shape for i, shape in enumerate(shapes) if i in held]
+            shapes = [shape for i, shape in enumerate(shapes) if i not in held]
         n_shapes, m = len(shapes), config.batch_shapes
         steps_per_epoch = config.steps_per_epoch or math.ceil(
             n_shapes * (n_shapes - 1) / (m * (m - 1))
@@ -168,16 +186,30 @@ class Trainer:
         torch.manual_seed(config.random_state)
         model = DiffusionNet(config.network, shapes[0].features.shape[1]).to(device)
         optimizer = torch.optim.Adam(model.parameters(), lr=config.lr_start)
+        scheduler = torch.optim.lr_scheduler.LambdaLR(
+            optimizer,
+            lambda index: (
+                _linear(config.lr_start, config.lr_end, index, total_steps) / config.lr_start
+            ),
+        )
         rng = np.random.default_rng(config.random_state)
         random.seed(config.random_state)
         epoch, step, final_loss = 0, 0, float("nan")
+        best: dict[str, Any] = {"loss": math.inf, "epoch": None, "model": None}
         if resume and out_path.exists():
             state = load_checkpoint(out_path, map_location=device)
             self._check_resumable(state, out_path, fingerprint)
             model.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
             epoch, step = int(state["epoch"]), int(state["step"])
+            if "last_epoch" in state["scheduler"]:
+                scheduler.load_state_dict(state["scheduler"])
+            else:  # a checkpoint from before the scheduler: its step is the schedule
+                scheduler.last_epoch = step
+                for group in optimizer.param_groups:
+                    group["lr"] = _linear(config.lr_start, config.lr_end, step, total_steps)
             final_loss = float(state["final_loss"])
+            best = state.get("best") or best
             _set_rng_states(state["rng"], rng, device)
             logger.info("resumed %s at epoch %d, step %d", out_path, epoch, step)
         elif resume:
@@ -191,10 +223,9 @@ class Trainer:
                 alpha = _linear(config.alpha_start, config.alpha_end, epoch, config.epochs)
                 model.train()
                 for _ in range(steps_per_epoch):
-                    lr = _linear(config.lr_start, config.lr_end, step, total_steps)
-                    for group in optimizer.param_groups:
-                        group["lr"] = lr
+                    lr = optimizer.param_groups[0]["lr"]
                     terms = self._step(model, optimizer, shapes, mirrored_cache, rng, alpha)
+                    scheduler.step()
                     step += 1
                     steps_this_run += 1
                     final_loss = terms["total"]
@@ -218,18 +249,31 @@ class Trainer:
                             )
                         )
                 epoch += 1
+                if validation:
+                    score = self._validate(model, validation, alpha)
+                    log.write({"epoch": epoch - 1, "step": step, "validation": score})
+                    logger.info("epoch %d/%d: validation loss %.4g", epoch, config.epochs, score)
+                    if score < best["loss"]:
+                        best = {
+                            "loss": score,
+                            "epoch": epoch,
+                            "model": {
+                                k: v.detach().cpu().clone() for k, v in model.state_dict().items()
+                            },
+                        }
                 self._save(
                     out_path,
                     model,
                     optimizer,
+                    scheduler,
                     epoch,
                     step,
-                    total_steps,
                     rng,
                     device,
                     final_loss,
                     fingerprint,
                     n_shapes,
+                    best,
                 )
                 logger.info("epoch %d/%d: loss %.4g", epoch, config.epochs, final_loss)
         finally:
@@ -242,7 +286,31 @@ class Trainer:
             time.perf_counter() - started,
             str(device),
             None if log_path is None else Path(log_path),
+            best["loss"] if best["epoch"] is not None else None,
+            best["epoch"],
         )
+
+    @torch.no_grad()
+    def _validate(self, model, shapes, alpha) -> float:
+        """Mean unsupervised loss over every ordered pair of the held-out shapes."""
+        config = self.config
+        model.eval()
+        rng = np.random.default_rng(config.random_state + 1)  # the same samples every epoch
+        maps = pairwise_maps(
+            [model(shape) for shape in shapes],
+            shapes,
+            n_basis=config.n_fmap_basis,
+            n_complex_basis=config.n_complex_fmap_basis,
+            lam=config.fmap_lambda,
+            gamma=config.resolvent_gamma,
+            alpha=alpha,
+            n_samples=config.n_soft_samples,
+            rng=rng,
+            with_soft_maps=config.losses.coupling != 0 or config.losses.orthogonality_maps == "all",
+            with_complex=config.losses.complex_orthogonality != 0,
+        )
+        model.train()
+        return float(unsupervised_loss(maps, config.losses)["total"])
 
     # ----------------------------------------------------------------- step
     def _step(self, model, optimizer, shapes, mirrored_cache, rng, alpha) -> dict[str, float]:
@@ -297,20 +365,22 @@ class Trainer:
         out_path,
         model,
         optimizer,
+        scheduler,
         epoch,
         step,
-        total_steps,
         rng,
         device,
         final_loss,
         fingerprint,
         n_shapes,
+        best,
     ) -> None:
         payload: dict[str, Any] = {
             "kind": CHECKPOINT_KIND,
             "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "best": best if best["epoch"] is not None else None,
             "optimizer": _to_cpu(optimizer.state_dict()),
-            "scheduler": {"step": step, "total_steps": total_steps},
+            "scheduler": scheduler.state_dict(),
             "epoch": epoch,
             "step": step,
             "complete": epoch >= self.config.epochs,
