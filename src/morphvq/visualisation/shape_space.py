@@ -19,6 +19,7 @@ __all__ = ["pc_scatter_figure", "shape_configurations_figure", "variance_explain
 _NORMAL = "#4e79a7"
 _FLAGGED = "#d62728"
 _SHAPE_COLORS = ("#222222", "#4e79a7", "#f28e2b", "#59a14f", "#b07aa1")
+_MAX_LABELLED = 40  # more landmark labels than this (dense semilandmarks) are not written
 # Orthographic views of an (x, y, z) configuration: which two axes each panel shows.
 _VIEWS = (("x", "y", 0, 1), ("x", "z", 0, 2), ("y", "z", 1, 2))
 
@@ -143,7 +144,7 @@ def shape_configurations_figure(
     shapes : mapping of str to (n_landmarks, 3) float64
         One to five configurations in a shared frame, keyed by legend name.
     labels : sequence of str, optional
-        Landmark labels written next to the reference's points.
+        Landmark labels written next to the reference's points (up to 40 landmarks).
 
     Returns
     -------
@@ -154,6 +155,8 @@ def shape_configurations_figure(
     ValueError
         If there are no shapes, more than five, or they differ in landmark count.
     """
+    from matplotlib.collections import LineCollection
+
     arrays = {name: np.asarray(points, dtype=np.float64) for name, points in shapes.items()}
     if not 1 <= len(arrays) <= len(_SHAPE_COLORS):
         raise ValueError(f"draw 1 to {len(_SHAPE_COLORS)} configurations, got {len(arrays)}")
@@ -166,12 +169,16 @@ def shape_configurations_figure(
         for k, (name, points) in enumerate(arrays.items()):
             color = _SHAPE_COLORS[k]
             if k:
-                for start, end in zip(reference, points, strict=True):
-                    axes.plot([start[i], end[i]], [start[j], end[j]], color=color, linewidth=0.8)
+                segments = np.stack([reference[:, [i, j]], points[:, [i, j]]], axis=1)
+                axes.add_collection(LineCollection(segments, colors=color, linewidths=0.8))
             axes.scatter(
-                points[:, i], points[:, j], s=22 if k == 0 else 14, color=color, label=name
+                points[:, i],
+                points[:, j],
+                s=(22 if k == 0 else 14) if len(reference) <= _MAX_LABELLED else 4,
+                color=color,
+                label=name,
             )
-        if labels is not None:
+        if labels is not None and len(labels) <= _MAX_LABELLED:
             for text, point in zip(labels, reference, strict=True):
                 axes.annotate(
                     str(text),
