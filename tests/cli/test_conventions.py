@@ -158,3 +158,61 @@ def test_model_that_is_a_folder_or_not_a_model_is_named(tmp_path):
     with pytest.raises(CheckpointError) as caught:
         load_checkpoint(junk)
     assert "weights_only" not in str(caught.value) and str(junk) in str(caught.value)
+
+
+def test_json_summary_on_stdout_and_messages_on_stderr(tmp_path, capsys):
+    import json
+
+    from morphvq.geometry.synthetic import write_synthetic_dataset
+
+    data = write_synthetic_dataset(tmp_path / "data", 3, n_vertices=600, random_state=2)
+    code = main(
+        [
+            "prepare",
+            str(data.mesh_dir),
+            "--work",
+            str(tmp_path / "w"),
+            "--jobs",
+            "1",
+            "--json",
+            "-q",
+        ]
+    )
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)  # stdout is one JSON object, nothing else
+    assert code == 0 and summary["exit_code"] == 0 and summary["command"] == "prepare"
+    assert sorted(summary["prepared"]) == sorted(data.names) and summary["failed"] == {}
+    assert "prepared 3 specimens" in captured.err
+    code = main(
+        [
+            "--json",
+            "landmark",
+            str(tmp_path / "nothing"),
+            "--descriptors",
+            "wks",
+            "--templates",
+            str(data.landmark_dir),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    failed = json.loads(capsys.readouterr().out)
+    assert (
+        code == 2
+        and failed["exit_code"] == 2
+        and "not a prepared work directory" in failed["error"]
+    )
+
+
+def test_jobs_and_cluster_on_every_verb_that_runs_per_specimen_work(capsys):
+    from morphvq.cli.main import build_parser
+
+    parser = build_parser()
+    verbs = parser._subparsers._group_actions[0].choices
+    for verb in ("prepare", "landmark", "correspond", "run"):
+        text = verbs[verb].format_help()
+        assert "--jobs" in text and "--cluster" in text, verb
+    with pytest.raises(SystemExit):
+        main(["prepare", "x", "--work", "w", "--jobs", "zero"])
+    assert main(["prepare", "x", "--work", "w", "--jobs", "0"]) == 2
+    assert "-1 for all cores" in capsys.readouterr().err

@@ -31,8 +31,29 @@ def _bar(total: int, description: str):
         yield bar
 
 
+_SUMMARY: dict = {"json": False, "fields": {}}
+
+
+def start_summary(as_json: bool) -> None:
+    """Begin a command: with ``--json``, human messages go to stderr and stdout gets JSON."""
+    _SUMMARY["json"] = as_json
+    _SUMMARY["fields"] = {}
+
+
+def _result(**fields) -> None:
+    """Record fields of the machine-readable summary (``--json``)."""
+    _SUMMARY["fields"].update(fields)
+
+
+def print_summary(command: str, exit_code: int, error: str | None) -> None:
+    import json
+
+    payload = {"command": command, "exit_code": exit_code, "error": error, **_SUMMARY["fields"]}
+    print(json.dumps(payload, indent=1, default=str))
+
+
 def _say(message: str) -> None:
-    print(message)
+    print(message, file=sys.stderr if _SUMMARY["json"] else sys.stdout)
 
 
 def _executor(args: argparse.Namespace):
@@ -69,6 +90,14 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     for specimen in summary.removed:
         _say(f"  removed {specimen}: its mesh is no longer in {args.mesh_dir}")
     _say(f"report: {summary.work_dir / 'prepare_report.csv'}")
+    _result(
+        work_dir=summary.work_dir,
+        prepared=list(summary.prepared),
+        reused=list(summary.reused),
+        failed=summary.failed,
+        removed=list(summary.removed),
+        report=summary.work_dir / "prepare_report.csv",
+    )
     return 1 if summary.failed else 0
 
 
@@ -161,6 +190,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     _say(f"model: {result.model_path}")
     _say(f"training log: {training_log_path(args.model)}")
+    _result(
+        model=result.model_path,
+        epochs=result.epochs,
+        steps=result.steps,
+        final_loss=result.final_loss,
+        seconds=result.seconds,
+        device=result.device,
+        best_validation_loss=result.best_validation_loss,
+        best_epoch=result.best_epoch,
+    )
     return 0
 
 
@@ -181,6 +220,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for name, result in summary.results.items():
         _say(f"{name}: mean RMSE {result.mean_mm:.4f} mm over {result.n_specimens} specimens")
     _say(f"report: {summary.report_html}")
+    _result(
+        report=summary.report_html,
+        mean_rmse_mm={name: result.mean_mm for name, result in summary.results.items()},
+    )
     return 0
 
 
@@ -224,6 +267,17 @@ def _print_landmark_summary(summary) -> None:
             f"  SUSPICIOUS template {sid}: landmarks {', '.join(labels)} disagree with the consensus"
         )
     _say(f"outputs: {summary.out_dir} (<id>.mrk.json, <id>.fcsv, landmarks.csv, .tps, flags.json)")
+    _result(
+        out_dir=summary.out_dir,
+        targets=list(summary.targets),
+        templates=list(summary.templates),
+        reused=list(summary.reused),
+        skipped=summary.skipped,
+        flagged_specimens=list(summary.flagged_specimens),
+        flagged_landmarks=summary.flagged_landmarks,
+        suspicious_templates=summary.suspicious_templates,
+        seconds=summary.seconds,
+    )
 
 
 def cmd_correspond(args: argparse.Namespace) -> int:
@@ -239,6 +293,7 @@ def cmd_correspond(args: argparse.Namespace) -> int:
             executor=executor,
         )
     _say(f"dense maps into {args.reference}: {out} (<target>.npz, index.json)")
+    _result(out_dir=out, reference=args.reference)
     return 0
 
 
@@ -261,7 +316,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     _print_landmark_summary(summary.landmarks)
     if summary.report_html:
         _say(f"report: {summary.report_html}")
-    return 0
+    _result(model=summary.model_path, report=summary.report_html)
+    return 1 if summary.landmarks.skipped else 0
 
 
 def cmd_config(args: argparse.Namespace) -> int:
@@ -291,6 +347,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     _say(f"landmarks: {summary.out_dir / 'landmarks'}")
     _say(f"model: {summary.model_path}")
     _say(f"report: {summary.report_html}")
+    _result(
+        out_dir=summary.out_dir,
+        mean_rmse_mm=summary.mean_rmse_mm,
+        baseline_mean_rmse_mm=summary.baseline_mean_rmse_mm,
+        report=summary.report_html,
+        seconds=summary.seconds,
+    )
     return 0
 
 

@@ -34,6 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"morphvq {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print a machine-readable summary (one JSON object) on stdout; messages go to stderr",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     # -v / -q work before or after the verb: every sub-command inherits them.
     common = argparse.ArgumentParser(add_help=False)
@@ -46,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         default=argparse.SUPPRESS,
         help="warnings and errors only, no progress bars",
+    )
+    common.add_argument(
+        "--json",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="print a machine-readable summary (one JSON object) on stdout",
     )
     # Where per-specimen work runs: one convention on every verb that does such work.
     scale = argparse.ArgumentParser(add_help=False)
@@ -77,9 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "prepare", scales=True, help="check, repair, decimate meshes and precompute operators"
     )
-    p.add_argument(
-        "mesh_dir", type=Path, help=f"folder of meshes ({' '.join(MESH_FORMATS)})"
-    )
+    p.add_argument("mesh_dir", type=Path, help=f"folder of meshes ({' '.join(MESH_FORMATS)})")
     p.add_argument("--work", type=Path, required=True, help="work directory to create or resume")
     p.add_argument(
         "--vertices",
@@ -236,17 +245,26 @@ def main(argv: list[str] | None = None) -> int:
     from . import commands
 
     handler = getattr(commands, "cmd_" + args.command.replace("-", "_"))
+    commands.start_summary(args.json)
+    error = None
     try:
-        return int(handler(args) or 0)
+        if getattr(args, "jobs", None) is not None:
+            from ..executor import resolve_jobs
+
+            resolve_jobs(args.jobs)  # a bad --jobs is a usage error before any work
+        code = int(handler(args) or 0)
     except MorphvqError as exc:
+        error, code = str(exc), 2
         print(f"morphvq {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
+        error, code = "interrupted", 130
         print(
             f"morphvq {args.command}: interrupted; re-run the same command to resume",
             file=sys.stderr,
         )
-        return 130
+    if args.json:
+        commands.print_summary(args.command, code, error)
+    return code
 
 
 if __name__ == "__main__":
