@@ -6,6 +6,7 @@ An interrupted run therefore never leaves a half-written output or cache entry b
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from collections.abc import Iterator
@@ -43,9 +44,21 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         # so colleagues in a shared lab folder can read the results.
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, final)
+    except OSError as error:
+        if error.errno in _NO_SPACE:
+            from .errors import OutputError
+
+            raise OutputError(
+                f"{final}: the disk is full ({error.strerror}); free some space and re-run the "
+                "same command: finished work is kept and resumed"
+            ) from None
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+_NO_SPACE = {errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)}
 
 
 def _read_umask() -> int:

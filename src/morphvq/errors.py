@@ -15,6 +15,7 @@ __all__ = [
     "CheckpointError",
     "NotFittedError",
     "TrainingError",
+    "OutputError",
 ]
 
 
@@ -48,3 +49,7 @@ class NotFittedError(MorphvqError, RuntimeError):
 
 class TrainingError(MorphvqError, RuntimeError):
     """Training cannot go on (non-finite loss); the last checkpoint is kept."""
+
+
+class OutputError(MorphvqError, OSError):
+    """An output could not be written (disk full, quota); nothing half-written is left."""

@@ -239,3 +239,36 @@ def test_killed_landmark_leaves_no_worker_and_resumes(dataset, work, tmp_path):
     summary = landmark_workdir(work, dataset.landmark_dir, out, config=FAST)
     assert len(summary.reused) >= done >= 1
     assert len(_landmarks(out)) == N_SPECIMENS
+
+
+def test_disk_full_is_one_clear_error_and_the_run_resumes(dataset, work, tmp_path, monkeypatch):
+    import errno
+
+    from morphvq.errors import OutputError
+    from morphvq.workflow import landmark as landmark_module
+
+    out = tmp_path / "out"
+    original = landmark_module.write_fcsv
+    calls = {"n": 0}
+
+    def full_disk(path, points):
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third target finds the disk full
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return original(path, points)
+
+    monkeypatch.setattr(landmark_module, "write_fcsv", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        landmark_workdir(work, dataset.landmark_dir, out, config=FAST)
+    assert not (out / "run.json").exists()  # no summary of an unfinished run
+    monkeypatch.setattr(landmark_module, "write_fcsv", original)
+    summary = landmark_workdir(work, dataset.landmark_dir, out, config=FAST)
+    assert len(summary.reused) == 2 and len(_landmarks(out)) == N_SPECIMENS
+
+    from morphvq.atomic import atomic_path
+
+    with pytest.raises(OutputError, match="disk is full.*re-run the same command"):
+        with atomic_path(tmp_path / "x.txt") as tmp:
+            tmp.write_text("partial")
+            raise OSError(errno.ENOSPC, "No space left on device")
+    assert not (tmp_path / "x.txt").exists() and not list(tmp_path.glob(".x.txt.*"))
