@@ -70,11 +70,19 @@ def cmd_semilandmarks(args: argparse.Namespace) -> int:
         fixed_dir=args.fixed,
         config=config,
     )
-    print(
+    from .commands import _result, _say
+
+    _say(
         f"{len(summary.reference_vertices)} semilandmarks on {len(summary.specimens)} specimens "
         f"({summary.seconds_per_specimen:.2f} s per specimen)"
     )
-    print(f"landmarks: {summary.out_dir}")
+    _say(f"landmarks: {summary.out_dir}")
+    _result(
+        out_dir=summary.out_dir,
+        n_points=len(summary.reference_vertices),
+        specimens=list(summary.specimens),
+        seconds_per_specimen=summary.seconds_per_specimen,
+    )
     return 0
 
 
@@ -87,13 +95,20 @@ def cmd_shape_space(args: argparse.Namespace) -> int:
         n_components=args.components,
         outlier_z=OUTLIER_Z if args.outlier_z is None else args.outlier_z,
     )
+    from .commands import _result, _say
+
     ratio = summary.pca.variance_ratio
-    print(
+    _say(
         f"shape space of {len(summary.distances)} specimens: PC1 {100 * ratio[0]:.1f}%"
         + (f", PC2 {100 * ratio[1]:.1f}%" if len(ratio) > 1 else "")
     )
-    for name, bad in zip(summary.fit.names, summary.flagged, strict=True):
-        if bad:
-            print(f"flagged (far from the mean shape, check its landmarks): {name}")
-    print(f"report: {summary.report_html}")
+    flagged = [n for n, bad in zip(summary.fit.names, summary.flagged, strict=True) if bad]
+    for name in flagged:
+        _say(f"flagged (far from the mean shape, check its landmarks): {name}")
+    _say(f"report: {summary.report_html}")
+    _result(
+        report=summary.report_html,
+        variance_explained=[float(v) for v in ratio],
+        flagged=flagged,
+    )
     return 0
