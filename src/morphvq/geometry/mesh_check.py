@@ -2,6 +2,8 @@
 
 Everything is counted with vectorised edge tables and ``scipy.sparse.csgraph`` so a report on a
 12,000-vertex mesh costs a few milliseconds and can run on every file of a large folder.
+
+Why one module of about 420 lines: every check a mesh goes through, with the one report they fill; split, the checks would drift apart from the report.
 """
 
 from __future__ import annotations

@@ -3,6 +3,8 @@
 Each step records what it changed and why (a :class:`Repair`, also logged), and vertices are
 never merged or renumbered silently: ``vertex_map`` relates every output vertex to its input
 row, so landmark vertex indices can be carried across the repair.
+
+Why one module of about 620 lines: the repair pipeline, whose steps run in a fixed order and share one report.
 """
 
 from __future__ import annotations

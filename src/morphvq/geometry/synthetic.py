@@ -8,6 +8,8 @@ marching cubes on a grid with a jittered origin and decimated, so no two specime
 triangulation, then placed in a random rigid pose. Landmarks are found on the implicit
 surface itself (a ray from a skeleton point, root-found to the zero level set) from the
 specimen's own parameters, so they are the same anatomical points on every specimen.
+
+Why one module of about 570 lines: the synthetic specimen generator (shape, landmarks, posing) behind the demo and the tests.
 """
 
 from __future__ import annotations

@@ -3,6 +3,8 @@
 Geometric morphometrics happens downstream in R (geomorph ``readland.tps``,
 ``read.morphologika``) or pandas, so these writers target those readers exactly. Landmark
 identity is the row index, hence every writer refuses sets with different landmark counts.
+
+Why one module of about 430 lines: the tabular landmark formats (CSV, TPS, Morphologika), each a reader and writer pair that round-trips with the others.
 """
 
 from __future__ import annotations

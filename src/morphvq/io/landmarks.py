@@ -1,4 +1,7 @@
-"""Landmark sets and their file formats (Slicer .fcsv and .mrk.json, CSV, TPS, Morphologika)."""
+"""Landmark sets and their file formats (Slicer .fcsv and .mrk.json, CSV, TPS, Morphologika).
+
+Why one module of about 470 lines: Slicer's two markup formats (.fcsv, .mrk.json) and the LandmarkSet they share, kept together so both stay in step.
+"""
 
 from __future__ import annotations
 

@@ -4,6 +4,8 @@ Landmark transfer refers to vertices by index, so a loader that merges duplicate
 drops unused ones silently corrupts every downstream result. Every reader here therefore keeps
 the file's vertex order and coordinates, and every failure is a :class:`~morphvq.errors.MeshError`
 that names the file and the fix instead of a parser traceback.
+
+Why one module of about 580 lines: the mesh format table: every reader and writer with its declared-count check, in one place.
 """
 
 from __future__ import annotations

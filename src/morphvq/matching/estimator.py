@@ -10,6 +10,8 @@ once in ``fit``.
 
 Parallel execution lives in the workflow layer (:mod:`morphvq.executor`): an estimator is
 a pure function of its parameters, the templates and one target.
+
+Why one module of about 510 lines: one estimator: its parameters, fit, predict and the extrinsic step; the spectral matcher, placement, transfer and combination live in their own modules.
 """
 
 from __future__ import annotations

@@ -10,6 +10,8 @@ the full state (model, best model, optimizer, scheduler, epoch, step, numpy/torc
 states, configs) is written atomically to ``out_path``; ``resume=True`` continues from it
 exactly as if the run had not been interrupted. The same file is the saved model
 (:func:`morphvq.nn.features.load_model`).
+
+Why one module of about 510 lines: one training loop with its exact-resume checkpointing and metric log, which must change together.
 """
 
 from __future__ import annotations
