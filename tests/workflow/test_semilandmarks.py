@@ -9,14 +9,19 @@ import pytest
 from scipy.spatial import cKDTree
 
 from morphvq.cli.main import main
+from morphvq.config import LandmarkConfig
 from morphvq.geometry.synthetic import make_specimen, write_synthetic_dataset
+from morphvq.io.landmark_tables import read_landmark_csv_columns, read_tps
 from morphvq.io.landmarks import read_landmarks
 from morphvq.matching.surface import MeshSurface
 from morphvq.workflow.prepare import prepare_folder
 from morphvq.workflow.semilandmarks import (
     carry_points,
+    curve_sliders,
     farthest_point_sampling,
+    resample_polyline,
     semilandmark_workdir,
+    surface_median,
 )
 
 
@@ -101,14 +106,14 @@ def test_semilandmarks_written_on_every_surface(work, tmp_path):
     prepared = WorkDir(work_dir).load()
     assert summary.specimens[0] == reference and len(summary.specimens) == 3
     for name in data.names:
-        landmarks = read_landmarks(tmp_path / "semi" / f"{name}.mrk.json")
+        landmarks = read_landmarks(tmp_path / "semi" / "mrk" / f"{name}.mrk.json")
         assert landmarks.labels == tuple(f"S{i}" for i in range(1, 31))
         assert landmarks.is_semilandmark.all()
         mesh = prepared.mesh(name)
         _, _, distance = MeshSurface(mesh.vertices, mesh.faces).project(landmarks.points)
         assert distance.max() < 1e-6
     ref_mesh = prepared.mesh(reference)
-    ref_points = read_landmarks(tmp_path / "semi" / f"{reference}.mrk.json").points
+    ref_points = read_landmarks(tmp_path / "semi" / "mrk" / f"{reference}.mrk.json").points
     np.testing.assert_allclose(ref_points, ref_mesh.vertices[summary.reference_vertices])
     index = json.loads((tmp_path / "semi" / "semilandmarks.json").read_text())
     assert index["n_points"] == 30 and index["descriptors"] == "wks"
@@ -136,10 +141,120 @@ def test_fixed_landmarks_come_first_and_cli_runs(work, tmp_path):
         ]
     )
     assert code == 0
-    merged = read_landmarks(out / f"{data.names[1]}.mrk.json")
+    merged = read_landmarks(out / "mrk" / f"{data.names[1]}.mrk.json")
     assert len(merged) == 13 + 12
     assert merged.is_semilandmark.tolist() == [False] * 13 + [True] * 12
     assert main(["semilandmarks", str(work_dir), "--descriptors", "wks", "--reference", "nope",
                  "--out", str(out)]) == 2  # fmt: skip
     assert main(["semilandmarks", str(work_dir), "--descriptors", "wks", "--reference",
                  data.names[0], "--out", str(out), "--points", "0"]) == 2  # fmt: skip
+
+    # TPS for geomorph: every specimen, fixed landmarks first, then the semilandmarks.
+    tps = read_tps(out / "tps" / "landmarks.tps")
+    assert sorted(tps) == sorted(data.names)
+    np.testing.assert_allclose(tps[data.names[1]].points, merged.points)
+    sliders = (out / "tps" / "surface_sliders.txt").read_text().split()
+    assert [int(v) for v in sliders] == list(range(14, 26))  # 1-based, after 13 fixed
+    assert not (out / "tps" / "curveslide.csv").exists()
+    assert not list(out.glob("*.mrk.json"))  # SlicerMorph GPA's filter sees only mrk/
+
+
+def test_curve_sliders_and_resampling():
+    np.testing.assert_array_equal(curve_sliders(2, 4), [[3, 4, 5], [4, 5, 6]])
+    np.testing.assert_array_equal(
+        curve_sliders(0, 3, closed=True), [[3, 1, 2], [1, 2, 3], [2, 3, 1]]
+    )
+    line = np.array([[0.0, 0, 0], [1, 0, 0], [3, 0, 0]])
+    np.testing.assert_allclose(resample_polyline(line, 4)[:, 0], [0, 1, 2, 3])
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    np.testing.assert_allclose(resample_polyline(square, 8, closed=True)[1], [0.5, 0, 0])
+
+
+def test_surface_median_ignores_one_far_estimate(specimen):
+    vertices, faces = specimen.vertices, specimen.faces
+    chosen = farthest_point_sampling(vertices, 10)
+    truth = vertices[chosen]
+    far = vertices[farthest_point_sampling(vertices, 10, start=int(chosen[-1]))]
+    combined, spread = surface_median(np.stack([truth, truth, far]), vertices, faces)
+    np.testing.assert_allclose(combined, truth, atol=1e-9)
+    np.testing.assert_allclose(spread, 0.0, atol=1e-9)  # median of (0, 0, far)
+    _, alone = surface_median(truth[None], vertices, faces)
+    assert np.isnan(alone).all()
+
+
+FAST = LandmarkConfig(zoomout_to=40, zoomout_samples=300)  # a coarser map: faster tests
+
+
+def _write_curve(path, points, kind="Curve"):
+    markup = {
+        "type": kind,
+        "coordinateSystem": "LPS",
+        "controlPoints": [{"label": str(i), "position": p} for i, p in enumerate(points.tolist())],
+    }
+    path.write_text(json.dumps({"markups": [markup]}))
+    return path
+
+
+def test_curve_points_give_curveslide_rows(work, tmp_path):
+    from morphvq.workflow.workdir import WorkDir
+
+    work_dir, data = work
+    reference = data.names[0]
+    mesh = WorkDir(work_dir).load().mesh(reference)
+    control = mesh.vertices[farthest_point_sampling(mesh.vertices, 3)]
+    curve = _write_curve(tmp_path / "curve.mrk.json", control)
+    out = tmp_path / "curve_out"
+    summary = semilandmark_workdir(
+        work_dir,
+        reference,
+        out,
+        n_points=9,
+        curve=curve,
+        fixed_dir=data.landmark_dir,
+        config=FAST,
+        n_pictures=1,
+    )
+    assert summary.kind == "curve"
+    rows = (out / "tps" / "curveslide.csv").read_text().splitlines()
+    assert rows[0] == "before,slider,after"
+    table = np.array([[int(v) for v in row.split(",")] for row in rows[1:]])
+    # 13 fixed landmarks, then 9 curve points 14..22; the two ends do not slide.
+    np.testing.assert_array_equal(table[:, 1], np.arange(15, 22))
+    np.testing.assert_array_equal(table[:, 0] + 1, table[:, 1])
+    np.testing.assert_array_equal(table[:, 2] - 1, table[:, 1])
+    tps = read_tps(out / "tps" / "landmarks.tps")
+    assert all(len(v) == 13 + 9 for v in tps.values())
+    on_reference = tps[reference].points[13:]
+    np.testing.assert_allclose(on_reference[0], control[0], atol=1e-9)
+    np.testing.assert_allclose(on_reference[-1], control[-1], atol=1e-9)
+    assert not (out / "tps" / "surface_sliders.txt").exists()
+
+
+def test_several_references_combine_with_a_spread(work, tmp_path):
+    work_dir, data = work
+    out = tmp_path / "multi"
+    summary = semilandmark_workdir(work_dir, list(data.names[:2]), out, n_points=25, config=FAST)
+    assert summary.references == tuple(data.names[:2])
+    index = json.loads((out / "semilandmarks.json").read_text())
+    assert index["references"] == list(data.names[:2])
+    target = data.names[2]
+    spread = np.array(index["spread_mm"][target], dtype=float)
+    assert spread.shape == (25,) and np.isfinite(spread).all() and (spread >= 0).all()
+    assert index["spread_mm_median"] is not None
+    columns = read_landmark_csv_columns(out / "semilandmarks.csv")
+    assert columns["spread_mm"].shape == (3, 25)
+    # The combined point is on the target's surface.
+    from morphvq.workflow.workdir import WorkDir
+
+    mesh = WorkDir(work_dir).load().mesh(target)
+    points = read_landmarks(out / "mrk" / f"{target}.mrk.json").points
+    _, _, distance = MeshSurface(mesh.vertices, mesh.faces).project(points)
+    assert distance.max() < 1e-6
+    html = (out / "index.html").read_text()
+    assert "figures/semilandmarks_" in html
+    for name in data.names:
+        assert (out / "figures" / f"semilandmarks_{name}.png").stat().st_size > 1000
+    # `shape-space` reads a semilandmarks folder (its mrk/ subfolder).
+    from morphvq.workflow.shape_space import shape_space_folder
+
+    assert shape_space_folder(out, tmp_path / "report").fit.mean.shape == (25, 3)

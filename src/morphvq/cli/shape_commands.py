@@ -39,10 +39,29 @@ def _add_semilandmarks_parser(sub) -> argparse.ArgumentParser:
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--model", type=Path, help="trained model (.pt)")
     source.add_argument("--descriptors", choices=("wks",), help="untrained baseline descriptors")
-    p.add_argument("--reference", required=True, help="specimen id the points are sampled on")
-    p.add_argument("--out", type=Path, required=True, help="folder for <id>.mrk.json files")
     p.add_argument(
-        "--points", type=int, default=500, help="semilandmarks per specimen (default 500)"
+        "--reference",
+        nargs="+",
+        required=True,
+        help="specimen id(s): points are sampled on the first; several combine like templates "
+        "(robust per-point median, with a per-point spread)",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output folder (mrk/, tps/, index.html)")
+    p.add_argument(
+        "--points",
+        type=int,
+        default=None,
+        help="semilandmarks per specimen (default 500; with --curve: resample the curve to this)",
+    )
+    p.add_argument(
+        "--curve",
+        type=Path,
+        default=None,
+        help="Slicer curve (.mrk.json Curve/ClosedCurve, or a point list in order) on the first "
+        "reference: curve semilandmarks, written with a geomorph curveslide.csv",
+    )
+    p.add_argument(
+        "--pictures", type=int, default=4, help="specimens drawn in index.html (default 4)"
     )
     p.add_argument(
         "--fixed",
@@ -65,6 +84,8 @@ def cmd_semilandmarks(args: argparse.Namespace) -> int:
         args.reference,
         args.out,
         n_points=args.points,
+        curve=args.curve,
+        n_pictures=args.pictures,
         model_path=args.model,
         targets=args.targets,
         fixed_dir=args.fixed,
@@ -76,9 +97,12 @@ def cmd_semilandmarks(args: argparse.Namespace) -> int:
         f"{len(summary.reference_vertices)} semilandmarks on {len(summary.specimens)} specimens "
         f"({summary.seconds_per_specimen:.2f} s per specimen)"
     )
-    _say(f"landmarks: {summary.out_dir}")
+    _say(f"landmarks: {summary.out_dir / 'mrk'}, {summary.out_dir / 'tps'}")
+    _say(f"report: {summary.report_html}")
     _result(
         out_dir=summary.out_dir,
+        report=summary.report_html,
+        references=list(summary.references),
         n_points=len(summary.reference_vertices),
         specimens=list(summary.specimens),
         seconds_per_specimen=summary.seconds_per_specimen,

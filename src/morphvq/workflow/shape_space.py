@@ -204,6 +204,8 @@ def shape_space_folder(
 ) -> ShapeSpaceSummary:
     """Shape space of the landmarks in a ``morphvq landmark`` output folder.
 
+    A ``morphvq semilandmarks`` output folder works too (its ``mrk/`` subfolder is read).
+
     Raises
     ------
     LandmarkError
@@ -213,7 +215,10 @@ def shape_space_folder(
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise LandmarkError(f"{out_dir}: no such folder of landmark files")
-    sets = load_predictions(out_dir)
+    folder = out_dir
+    if not any(out_dir.glob("*.mrk.json")) and (out_dir / "mrk").is_dir():
+        folder = out_dir / "mrk"  # a `morphvq semilandmarks` output folder
+    sets = load_predictions(folder)
     if not sets:
         raise LandmarkError(f"{out_dir}: no .mrk.json or .fcsv landmark files found")
     return shape_space_sets(
