@@ -73,13 +73,16 @@ def evaluate_folder(
     method_name: str = "morphvq",
     mesh_dir: str | Path | None = None,
     extra_pictures: dict[str, Path] | None = None,
+    shape_space: bool = True,
 ) -> EvaluationSummary:
     """Score ``out_dir`` against ``truth_dir`` and write the report into ``report_dir``.
 
     Pictures: per-landmark boxplots always; a landmark overlay (truth, ours, other) and an
     uncertainty picture on the median-error specimen when its mesh is found in ``mesh_dir``
     (a folder of meshes or a prepared work directory's ``meshes/``); a correspondence picture
-    when the landmark step left one in ``out_dir/figures``.
+    when the landmark step left one in ``out_dir/figures``. With ``shape_space`` and at least
+    3 predicted specimens, the shape space of the predictions (GPA + PCA, `shape_space_folder`)
+    goes into ``report_dir/shape_space/``, linked from the report and its PC scatter shown.
     """
     out_dir, report_dir = Path(out_dir), Path(report_dir)
     truth = load_landmark_folder(truth_dir)
@@ -146,6 +149,9 @@ def evaluate_folder(
     pictures.update(extra_pictures or {})
     if not ours.n_specimens:
         raise LandmarkError(f"{out_dir}: no predicted specimen has ground truth in {truth_dir}")
+    space = _shape_space(out_dir, report_dir, len(predictions)) if shape_space else None
+    if space is not None:
+        pictures["Shape space of the predicted landmarks: PC1 against PC2"] = space.files["scatter"]
     html = write_report(
         report_dir,
         results,
@@ -153,4 +159,49 @@ def evaluate_folder(
         flags=flags or None,
         pictures=pictures,
     )
+    if space is not None:
+        _link_shape_space(report_dir, space)
     return EvaluationSummary(html, results)
+
+
+SHAPE_SPACE_DIR = "shape_space"
+
+
+def _shape_space(out_dir: Path, report_dir: Path, n_specimens: int):
+    """The shape space of the predictions in ``report_dir/shape_space``, or None (logged)."""
+    if n_specimens < 3:
+        logger.info(
+            "shape space skipped: %d predicted specimen(s), GPA needs at least 3", n_specimens
+        )
+        return None
+    from .shape_space import shape_space_folder
+
+    try:
+        return shape_space_folder(out_dir, report_dir / SHAPE_SPACE_DIR)
+    except LandmarkError as error:
+        logger.warning("shape space skipped: %s", error)
+        return None
+
+
+def _link_shape_space(report_dir: Path, space) -> None:
+    """Add a link to the shape-space page at the top of ``report.html`` and ``report.md``."""
+    from ..atomic import write_text_atomic
+
+    flagged = [n for n, bad in zip(space.fit.names, space.flagged, strict=True) if bad]
+    note = f"{len(space.distances)} specimens, PC1 {100 * space.pca.variance_ratio[0]:.1f}%" + (
+        f"; flagged: {', '.join(flagged)}" if flagged else ""
+    )
+    target = f"{SHAPE_SPACE_DIR}/index.html"
+    page = report_dir / "report.html"
+    text = page.read_text(encoding="utf-8")
+    link = f'<p><a href="{target}">Shape space (GPA + PCA) of the predictions</a> ({note})</p>'
+    heading_end = text.find("</h1>")
+    at = heading_end + len("</h1>") if heading_end >= 0 else text.rfind("</body>")
+    if at >= 0:
+        write_text_atomic(page, text[:at] + "\n" + link + text[at:])
+    markdown = report_dir / "report.md"
+    if markdown.exists():
+        lines = markdown.read_text(encoding="utf-8").splitlines()
+        entry = f"[Shape space (GPA + PCA) of the predictions]({target}) ({note})"
+        lines[1:1] = ["", entry]
+        write_text_atomic(markdown, "\n".join(lines) + "\n")
