@@ -12,7 +12,6 @@ from ..geometry.synthetic import write_synthetic_dataset
 from .evaluate import evaluate_folder
 from .landmark import landmark_workdir
 from .prepare import prepare_folder
-from .shape_space import shape_space_folder
 from .train import train_workdir
 
 __all__ = ["DemoSummary", "run_demo", "DEMO_TRAIN_CONFIG"]
@@ -84,8 +83,8 @@ def run_demo(
         compare_name="untrained WKS",
         mesh_dir=work / "meshes",
     )
-    say("shape space (GPA + PCA) of the predicted landmarks")
-    shape_space = shape_space_folder(out_dir / "landmarks", out_dir / "report" / "shape_space")
+    # evaluate_folder also wrote the shape space (GPA + PCA) of the predictions.
+    shape_space = out_dir / "report" / "shape_space" / "index.html"
     results = summary.results
     return DemoSummary(
         out_dir,
@@ -94,5 +93,5 @@ def run_demo(
         results["morphvq"].mean_mm,
         results["untrained WKS"].mean_mm,
         time.perf_counter() - started,
-        shape_space.report_html,
+        shape_space if shape_space.exists() else None,
     )
