@@ -348,6 +348,36 @@ def _declared_counts(path: Path, extension: str) -> tuple[int | None, int | None
     return None, None
 
 
+def _looks_like(path: Path) -> str | None:
+    """The text mesh format a file's first word suggests (for a misnamed file), or None."""
+    with open(path, "rb") as handle:
+        words = handle.read(512).lstrip().split(None, 1)
+    first = words[0].lower() if words else b""
+    if first.startswith(b"#") or first in (b"v", b"vn", b"vt", b"o", b"g", b"mtllib"):
+        return ".obj"
+    return {b"ply": ".ply", b"off": ".off", b"solid": ".stl"}.get(first)
+
+
+def _ascii_ply_extra_rows(path: Path) -> int:
+    """Data rows of an ASCII PLY beyond what its header declares (trimesh ignores them)."""
+    with open(path, "rb") as handle:
+        head = handle.read(65536)
+        if b"format ascii" not in head.split(b"end_header")[0]:
+            return 0
+        handle.seek(0)
+        declared, in_header = 0, True
+        rows = 0
+        for line in handle:
+            if in_header:
+                parts = line.split()
+                if len(parts) == 3 and parts[0] == b"element" and parts[2].isdigit():
+                    declared += int(parts[2])
+                in_header = parts[:1] != [b"end_header"]
+            elif line.strip():
+                rows += 1
+    return max(rows - declared, 0)
+
+
 def _read_with_trimesh(path: Path, extension: str) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
@@ -357,9 +387,23 @@ def _read_with_trimesh(path: Path, extension: str) -> tuple[np.ndarray, np.ndarr
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False, **options)
     except _PARSE_ERRORS as error:
+        looks = _looks_like(path)
+        if looks is not None and looks != extension:
+            raise MeshError(
+                f"{path}: cannot parse the {extension} file: it looks like {looks} text; "
+                f"rename it to {path.stem}{looks}"
+            ) from None
         raise MeshError(
             f"{path}: cannot parse the {extension} file, it looks truncated or corrupt "
             f"({type(error).__name__}: {error}); re-export or re-download it"
+        ) from None
+    except ModuleNotFoundError as error:
+        # trimesh guesses the encoding of text that is not UTF-8 with an optional package.
+        if error.name not in ("charset_normalizer", "chardet"):
+            raise
+        raise MeshError(
+            f"{path}: the {extension} file is neither valid binary nor UTF-8 text; it looks "
+            "corrupt, re-export or re-download it"
         ) from None
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
@@ -383,6 +427,13 @@ def _read_with_trimesh(path: Path, extension: str) -> tuple[np.ndarray, np.ndarr
         raise MeshError(
             f"{path}: the file declares {declared_faces} faces but only {faces.shape[0]} "
             "triangles were read; the file is truncated or corrupt, re-export it"
+        )
+    extra = _ascii_ply_extra_rows(path) if extension == ".ply" else 0
+    if extra:
+        raise MeshError(
+            f"{path}: the file holds {extra} more data row(s) than its header declares "
+            f"({declared_vertices} vertices, {declared_faces} faces), so they would be dropped; "
+            "fix the 'element' counts in the header or re-export the mesh"
         )
     if declared_faces is not None and faces.shape[0] > declared_faces:
         logger.info(
