@@ -14,6 +14,7 @@ import hashlib
 import io
 import os
 import pickle
+import struct
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -75,7 +76,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
         record = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, ValueError) as exc:
+    except _NOT_A_CHECKPOINT as exc:
         raise CheckpointError(
             f"{path}: not a readable morphvq checkpoint ({type(exc).__name__}: "
             f"{_safe_reason(exc)}); train a model with "
@@ -106,6 +107,24 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         raise CheckpointError(f"{path}: checkpoint payload unreadable ({exc})") from exc
 
 
+# What torch.load raises on a file that is no checkpoint: random bytes end in IndexError or
+# KeyError as often as in UnpicklingError; a truncated zip in OSError(EINVAL) from C++.
+_NOT_A_CHECKPOINT = (
+    pickle.UnpicklingError,
+    RuntimeError,
+    EOFError,
+    zipfile.BadZipFile,
+    ValueError,
+    IndexError,
+    KeyError,
+    TypeError,
+    AttributeError,
+    OverflowError,
+    struct.error,
+    OSError,
+)
+
+
 def _check_plain(data: bytes, what: str) -> None:
     try:
         torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
@@ -116,4 +135,6 @@ def _check_plain(data: bytes, what: str) -> None:
 def _safe_reason(error: Exception) -> str:
     """First line of torch's message, without its advice to load unsafely (never follow it)."""
     text = str(error).splitlines()[0] if str(error) else ""
-    return text.split("weights_only")[0].rstrip(" .,;(") if "weights_only" in text else text
+    if "weights_only" in text.lower():
+        return "not a torch checkpoint"
+    return text.split(". This is an internal")[0]

@@ -91,8 +91,8 @@ def correspond_workdir(
     work = WorkDir(work_dir).load()
     if work.record(reference) is None or not work.record(reference).ok:
         raise ConfigError(f"{work.root}: reference specimen {reference!r} is not prepared")
+    source = DescriptorSource(work, model_path).check()  # a bad model fails before any work
     out_dir = ensure_writable_folder(out_dir, "output folder (--out)")
-    source = DescriptorSource(work, model_path)
     target_ids = [t for t in (targets or work.specimen_ids()) if t != reference]
     matcher = matcher_from_config(config)
     seed = int(config.random_state)

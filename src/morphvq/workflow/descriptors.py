@@ -46,6 +46,10 @@ class DescriptorSource:
         else:
             if not self.model_path.exists():
                 raise ConfigError(f"{self.model_path}: model file not found; run `morphvq train`")
+            if self.model_path.is_dir():
+                raise ConfigError(
+                    f"{self.model_path}: --model is a folder; pass the model file (.pt) inside it"
+                )
             digest = hashlib.sha256(self.model_path.read_bytes()).hexdigest()[:20]
             self.tag = f"model-{digest}"
         self.directory = work.root / "features" / self.tag
@@ -53,6 +57,12 @@ class DescriptorSource:
     @property
     def name(self) -> str:
         return "wks" if self.model_path is None else f"model:{self.model_path.name}"
+
+    def check(self) -> DescriptorSource:
+        """Load the model now, so a bad file fails before any work (CheckpointError)."""
+        if self.model_path is not None:
+            self._load_extractor()
+        return self
 
     def _load_extractor(self):
         if self._extractor is None:

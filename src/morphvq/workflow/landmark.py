@@ -233,6 +233,12 @@ def landmark_workdir(
     unknown = sorted(set(target_ids) - set(work.specimen_ids()))
     if unknown:
         raise ConfigError(f"{work.root}: targets not prepared: {', '.join(unknown)}")
+    spaced = sorted(sid for sid in {*template_ids, *target_ids} if any(c.isspace() for c in sid))
+    if spaced:
+        raise LandmarkError(
+            f"{work.root}: specimen id(s) {spaced} contain a space, which the TPS and "
+            "Morphologika tables cannot hold; rename their mesh files and re-run prepare"
+        )
     if len(template_ids) == 1 and template_ids[0] in target_ids:
         # Leave-one-out of a single template leaves nothing to transfer from.
         logger.warning("%s is the only template: it is not landmarked from itself", template_ids[0])
@@ -243,6 +249,7 @@ def landmark_workdir(
     output_frame = reference.coordinate_system
     meshes = {sid: work.mesh(sid) for sid in template_ids}
     check_templates_on_meshes(templates, meshes, mesh_frame)
+    source = DescriptorSource(work, model_path, device=device).check()  # a bad model fails here
     ensure_writable_folder(out_dir, "output folder (--out)")
     with folder_lock(out_dir, "output folder (--out)"):
         return _landmark_locked(
@@ -253,11 +260,11 @@ def landmark_workdir(
             target_ids,
             out_dir,
             model_path=model_path,
+            source=source,
             config=config,
             templates_dir=templates_dir,
             mesh_frame=mesh_frame,
             output_frame=output_frame,
-            device=device,
             executor=executor,
             progress=progress,
             timings=timings,
@@ -292,11 +299,11 @@ def _landmark_locked(
     out_dir,
     *,
     model_path,
+    source,
     config,
     templates_dir,
     mesh_frame,
     output_frame,
-    device,
     executor,
     progress,
     timings,
@@ -304,7 +311,6 @@ def _landmark_locked(
 ) -> LandmarkSummary:
     template_ids = tuple(templates)
     reference = templates[template_ids[0]]
-    source = DescriptorSource(work, model_path, device=device)
     needed = max(config.n_fmap_basis, config.zoomout_to)
     too_small = _too_small(work, sorted(set(template_ids) | set(target_ids)), templates, needed)
     skipped = {sid: "too few eigenpairs for the landmark settings" for sid in too_small}
