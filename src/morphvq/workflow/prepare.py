@@ -76,6 +76,17 @@ def prepare_specimen(task: PrepareTask, item: tuple[str, str]) -> tuple[str, Spe
     path = Path(source)
     work = WorkDir(task.work_dir)
     work._settings, work.target_vertices = task.settings, task.target_vertices
+    if any(character.isspace() for character in specimen):
+        # Morphologika (and many R readers of TPS) split names on spaces: refuse it here, not
+        # after every target is landmarked.
+        record = SpecimenRecord(specimen=specimen, source=str(path), source_sha256="")
+        record.error = (
+            f"{path}: specimen id {specimen!r} contains a space, which the TPS and Morphologika "
+            f"tables cannot hold; rename the file (e.g. {'_'.join(path.name.split())!r})"
+        )
+        logger.error("%s", record.error)
+        work.put(record)
+        return "failed", record
     try:
         digest = _sha256(path)
     except OSError as exc:

@@ -47,9 +47,10 @@ def load_templates(
     counts = {sid: len(lm) for sid, lm in templates.items()}
     if len(set(counts.values())) != 1:
         common = max(set(counts.values()), key=list(counts.values()).count)
-        odd = {sid: n for sid, n in counts.items() if n != common}
+        odd = ", ".join(f"{files[sid]} ({n})" for sid, n in counts.items() if n != common)
         raise LandmarkError(
-            f"templates must share one landmark count ({common}); these differ: {odd}"
+            f"templates must share one landmark count: most have {common}, these differ: "
+            f"{odd}; add the missing landmarks or remove those files from {templates_dir}"
         )
     frames = {lm.coordinate_system for lm in templates.values()}
     if len(frames) != 1:
@@ -90,7 +91,7 @@ def check_templates_on_meshes(
         relative = distance / size
         if np.median(relative) > _OFF_MESH_MEDIAN:
             ratio = np.ptp(points, axis=0).max() / max(np.ptp(mesh.vertices, axis=0).max(), 1e-300)
-            other = "RAS" if mesh_frame == "LPS" else "LPS"
+            other = "RAS" if landmarks.coordinate_system == "LPS" else "LPS"
             flipped = np.median(tree.query(points * np.array([-1.0, -1.0, 1.0]))[0]) / size
             if ratio > 30 or ratio < 1 / 30:
                 cause = (
