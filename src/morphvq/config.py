@@ -185,6 +185,11 @@ class LandmarkConfig:
         for name in ("n_fmap_basis", "zoomout_step", "max_neighbors"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"LandmarkConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.zoomout_to < 0:
+            raise ConfigError(
+                f"LandmarkConfig.zoomout_to must be >= 0 (0 or <= n_fmap_basis: no ZoomOut), "
+                f"got {self.zoomout_to}"
+            )
         if self.n_templates < 0 or self.zoomout_samples < 0 or self.preselect < 0:
             raise ConfigError(
                 "LandmarkConfig.n_templates, preselect and zoomout_samples must be >= 0 (0: all)"
@@ -241,6 +246,8 @@ def config_from_dict(cls: type[T], data: dict[str, Any], source: str = "config")
         return cls(**kwargs)
     except TypeError as exc:
         raise ConfigError(f"{source}: {exc}") from exc
+    except ConfigError as exc:  # a range check: name the file as the type checks do
+        raise ConfigError(f"{source}: {exc}") from None
 
 
 _TYPE_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}

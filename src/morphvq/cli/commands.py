@@ -71,7 +71,12 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     from ..workflow.prepare import prepare_folder
 
     settings = _config(ShapeSettings, args.config)
-    n_meshes = len(find_meshes(args.mesh_dir, pattern=args.id_pattern))
+    listing = logging.getLogger("morphvq.io.specimens")
+    listing.disabled = True  # prepare_folder names every skipped file; say it once, not twice
+    try:
+        n_meshes = len(find_meshes(args.mesh_dir, pattern=args.id_pattern))
+    finally:
+        listing.disabled = False
     with _bar(n_meshes, "prepare") as bar, _executor(args) as executor:
         summary = prepare_folder(
             args.mesh_dir,

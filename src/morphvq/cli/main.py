@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--work", type=Path, required=True, help="work directory to create or resume")
     p.add_argument(
         "--vertices",
-        type=int,
+        type=_non_negative_int,
         default=DEFAULT_TARGET_VERTICES,
         help=f"decimate larger meshes to about this many vertices (default {DEFAULT_TARGET_VERTICES}; "
         "0 keeps the full resolution)",
@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="unsupervised training of the feature network")
     p.add_argument("work_dir", type=Path)
     p.add_argument("--model", type=Path, required=True, help="where to write the model (.pt)")
-    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--epochs", type=_positive_int, default=None)
     p.add_argument("--resume", action="store_true", help="continue from --model's checkpoint")
     p.add_argument("--config", type=Path, default=None, help="YAML with TrainConfig fields")
     p.add_argument("--specimens", nargs="*", default=None, help="train on these ids only")
@@ -176,11 +176,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare", type=Path, default=None)
     p.add_argument(
         "--vertices",
-        type=int,
+        type=_non_negative_int,
         default=DEFAULT_TARGET_VERTICES,
         help="decimate larger meshes to about this many vertices (0: full resolution)",
     )
-    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--epochs", type=_positive_int, default=None)
     p.add_argument("--descriptors", choices=("wks", "learned"), default="learned")
 
     from .shape_commands import add_shape_space_parser
@@ -194,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("morphvq-demo"))
     p.add_argument("--specimens", type=int, default=12)
     p.add_argument("--vertices", type=int, default=2000)
-    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--epochs", type=_positive_int, default=None)
     p.add_argument("--seed", type=int, default=0)
 
     p = sub.add_parser("mesh-from-labels", help="surface mesh (mm, LPS) from a CT label volume")
@@ -227,6 +227,13 @@ def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be 1 or more, got {value}")
     return value
 
 
