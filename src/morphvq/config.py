@@ -152,17 +152,17 @@ class LandmarkConfig:
     zoomout_samples: int = 1000  # vertices sampled per shape for ZoomOut (0: all)
     transfer: str = "local_icp"  # a name in matching.transfer.TRANSFERS
     # Distances are fractions of the specimen size (median sqrt(surface area) of the templates;
-    # 18.5 mm for the mandibles, so 0.081 is the 1.5 mm measured there), so any unit works.
-    local_radius: float = 0.081  # neighbourhood of the local rigid fit
-    patch_radius: float = 0.054  # template patch fitted by local ICP
+    # 18.42 mm for the 63 dev mandibles, so 0.0814 is the 1.5 mm measured there), so any unit works.
+    local_radius: float = 0.0814  # neighbourhood of the local rigid fit
+    patch_radius: float = 0.0543  # template patch fitted by local ICP
     max_neighbors: int = 32  # template vertices per landmark in the local rigid fit
     surface: str = "auto"  # a name in matching.placement.SURFACE_MODES
-    free_offset_spread: float = 0.0054  # "auto": offsets varying more than this stay free
+    free_offset_spread: float = 0.00543  # "auto": offsets varying more than this stay free
     combine: str = "median"  # a name in matching.combine.COMBINERS
     n_templates: int = 30  # keep the 30 least distorted maps per target (0: all templates)
     preselect: int = 0  # map only this many spectrally closest templates per target (0: all)
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
-    outlier_min: float = 0.027  # template estimates closer than this are never flagged
+    outlier_min: float = 0.0271  # template estimates closer than this are never flagged
     symmetry: str = "auto"  # "auto": fix left/right-swapped maps on symmetric bones; "off"
     # pose + deform the template onto the target: "auto" (symmetric bones), "on", "off"
     extrinsic: str = "auto"
