@@ -231,10 +231,24 @@ def test_killed_landmark_leaves_no_worker_and_resumes(dataset, work, tmp_path):
     ]
     parent.send_signal(signal.SIGKILL)
     parent.wait()
-    time.sleep(3)
-    alive = [pid for pid in children if os.path.exists(f"/proc/{pid}")]
-    alive = [p for p in alive if open(f"/proc/{p}/stat").read().split()[2] != "Z"]
-    assert not alive, f"workers {alive} outlived the killed run"
+
+    def alive() -> list[int]:
+        running = []
+        for pid in children:
+            try:
+                with open(f"/proc/{pid}/stat") as handle:
+                    if handle.read().split()[2] != "Z":
+                        running.append(pid)
+            except OSError:
+                pass
+        return running
+
+    # Workers die at once (PR_SET_PDEATHSIG) or within a second (parent watch); a loaded CI
+    # machine may take a few seconds to reap them and the resource tracker.
+    deadline = time.time() + 30
+    while time.time() < deadline and alive():
+        time.sleep(0.2)
+    assert not alive(), f"workers {alive()} outlived the killed run"
     done = len(list((out / TARGETS_DIR).glob("*.npz")))
     summary = landmark_workdir(work, dataset.landmark_dir, out, config=FAST)
     assert len(summary.reused) >= done >= 1
