@@ -240,7 +240,8 @@ def test_each_skipped_entry_is_named_with_its_reason(bad_meshes, name):
     folder, result, report, work, good = bad_meshes
     said = [line for line in result.err.splitlines() if f"{folder / name}: skipped" in line]
     assert len(said) == 1 and SKIPPED_ENTRIES[name] in said[0]  # once, not once per listing
-    assert name.rsplit(".", 1)[0] not in report
+    # ... and listed in the report as skipped, with the same reason (not as a specimen)
+    assert report[name]["status"] == "skipped" and SKIPPED_ENTRIES[name] in report[name]["error"]
 
 
 def test_nan_vertices_are_repaired_not_failed(bad_meshes):

@@ -144,6 +144,7 @@ def _collect(
     pattern: str | None,
     kind: str,
     error: type[MorphvqError],
+    skipped: dict[Path, str] | None = None,
 ) -> dict[str, Path]:
     folder = Path(folder)
     if not folder.is_dir():
@@ -157,6 +158,8 @@ def _collect(
         if reason:
             if reason != "folder":
                 logger.warning("%s: skipped, %s", path, reason)
+                if skipped is not None:
+                    skipped[path] = reason
             continue
         identifier = specimen_id(path, pattern)
         if identifier in found:
@@ -168,15 +171,19 @@ def _collect(
     return dict(sorted(found.items()))
 
 
-def find_meshes(folder: str | os.PathLike, pattern: str | None = None) -> dict[str, Path]:
+def find_meshes(
+    folder: str | os.PathLike, pattern: str | None = None, skipped: dict | None = None
+) -> dict[str, Path]:
     """Mesh files directly in ``folder``, keyed by specimen id (see :func:`specimen_id`).
+
+    ``skipped``, when given, receives every entry that is not a mesh, with the reason.
 
     Raises
     ------
     MeshError
         The folder is missing, or two files map to the same id (both are named).
     """
-    return _collect(folder, MESH_FORMATS.choices(), pattern, "mesh", MeshError)
+    return _collect(folder, MESH_FORMATS.choices(), pattern, "mesh", MeshError, skipped)
 
 
 def find_landmark_files(folder: str | os.PathLike, pattern: str | None = None) -> dict[str, Path]:

@@ -184,7 +184,8 @@ def prepare_folder(
     PrepareSummary
     """
     ensure_writable_folder(work_dir, "work folder (--work)")
-    meshes = find_meshes(mesh_dir, pattern=id_pattern)
+    skipped: dict[Path, str] = {}
+    meshes = find_meshes(mesh_dir, pattern=id_pattern, skipped=skipped)
     if not meshes:
         raise MeshError(f"{mesh_dir}: no mesh files found ({' '.join(MESH_FORMATS)})")
     work = WorkDir(work_dir)
@@ -204,7 +205,7 @@ def prepare_folder(
         if owned:
             executor.close()
     work = WorkDir(work_dir).load()  # the records the workers wrote
-    _write_report(work)
+    _write_report(work, skipped)
     return PrepareSummary(
         work.root, tuple(sorted(prepared)), tuple(sorted(reused)), work.failed(), removed
     )
@@ -247,7 +248,7 @@ _REPORT_FIELDS = (
 )
 
 
-def _write_report(work: WorkDir) -> Path:
+def _write_report(work: WorkDir, skipped: dict[Path, str] | None = None) -> Path:
     buffer = io.StringIO()
     writer = csv.writer(buffer)
     header = ["specimen", "status", "source"]
@@ -270,6 +271,11 @@ def _write_report(work: WorkDir) -> Path:
             record.error or "",
         ]
         writer.writerow(row)
+    # Folder entries that are not meshes are listed too, so the report accounts for every
+    # file the user gave (status "skipped", the reason in the error column).
+    blank = [""] * (len(header) - 4)
+    for entry, reason in sorted((skipped or {}).items()):
+        writer.writerow([entry.name, "skipped", str(entry), *blank, f"skipped: {reason}"])
     path = work.root / "prepare_report.csv"
     write_text_atomic(path, buffer.getvalue())
     return path
