@@ -1,6 +1,6 @@
 """Scale benchmark: cost per specimen and peak memory of prepare + landmark as n grows.
 
-Usage: python benchmarks/bench_scale.py [--sizes 100 300 1000] [--dask-size 100]
+Usage: python benchmarks/bench_scale.py [--sizes 100 300 1000] [--dask-size 100] [--report-only]
 
 For each n, generates n synthetic specimens (2,000 vertices; the package's generator), then
 runs exactly what a user types, `morphvq prepare` and `morphvq landmark --descriptors wks`
@@ -8,12 +8,16 @@ with 10 templates, with the CLI's defaults (all cores). Each command runs in its
 a sampler records the resident memory of that process and of every worker it starts, and
 the peak of any one of them is reported. n = --dask-size is repeated with
 `--cluster local` and its landmarks compared with the default run's.
-Writes benchmarks/results/scale.json and the "scale" section of RESULTS.md.
+Each finished case is appended to benchmarks/results/scale_cases.jsonl at once (a long run
+that is stopped keeps its finished sizes); benchmarks/results/scale.json and the "scale"
+section of RESULTS.md are written from the cases of the current commit (``--report-only``
+writes them without running anything).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
@@ -21,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from _common import ROOT, commit, machine, update_results_section, write_json
+from _common import RESULTS_DIR, ROOT, commit, machine, update_results_section, write_json
 
 CACHE = ROOT / "benchmarks" / "cache" / "scale"
 N_TEMPLATES = 10
@@ -99,7 +103,11 @@ def _case(n: int, cluster: str | None, log: Path) -> dict:
     ]
     prepare_s, prepare_mb = _run_sampled(prepare, log)
     landmark_s, landmark_mb = _run_sampled(landmark, log)
-    print(f"{tag}: prepare {prepare_s:.1f} s, landmark {landmark_s:.1f} s", flush=True)
+    print(
+        f"{tag}: prepare {prepare_s:.1f} s ({prepare_mb:.0f} MB), landmark {landmark_s:.1f} s "
+        f"({landmark_mb:.0f} MB)",
+        flush=True,
+    )
     return {
         "n": n,
         "cluster": cluster,
@@ -127,21 +135,43 @@ def _identical(a: Path, b: Path) -> bool:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000])
-    parser.add_argument("--dask-size", type=int, default=100)
+    parser.add_argument("--dask-size", type=int, default=100, help="0: no Dask case")
+    parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     CACHE.mkdir(parents=True, exist_ok=True)
     log = ROOT / "benchmarks" / "logs" / "scale_commands.log"
     log.parent.mkdir(parents=True, exist_ok=True)
-    cases = [_case(n, None, log) for n in args.sizes]
-    dask = _case(args.dask_size, "local", log)
-    identical = _identical(CACHE / f"out_n{args.dask_size}", CACHE / f"out_n{args.dask_size}_dask")
+    journal = RESULTS_DIR / "scale_cases.jsonl"
+    if not args.report_only:
+        runs = [(n, None) for n in args.sizes]
+        if args.dask_size:
+            runs.insert(1 if len(runs) > 1 else len(runs), (args.dask_size, "local"))
+        for n, cluster in runs:
+            case = _case(n, cluster, log)
+            if cluster:
+                case["identical"] = _identical(CACHE / f"out_n{n}", CACHE / f"out_n{n}_dask")
+            case["commit"] = commit()
+            with open(journal, "a") as handle:
+                handle.write(json.dumps(case) + "\n")
+    head = commit()
+    recorded = [json.loads(line) for line in journal.read_text().splitlines() if line.strip()]
+    latest = {}
+    for case in recorded:
+        if case["commit"] == head:
+            latest[(case["n"], case["cluster"])] = case
+    cases = [latest[k] for k in sorted(latest) if k[1] is None]
+    dask_cases = [latest[k] for k in sorted(latest) if k[1] is not None]
+    if not cases:
+        raise SystemExit(f"no scale case recorded at {head}")
+    dask = dask_cases[0] if dask_cases else None
+    identical = bool(dask and dask.get("identical"))
     payload = {
         "n_specimens": [c["n"] for c in cases],
         "seconds_per_specimen": [c["seconds_per_specimen"] for c in cases],
         "peak_rss_mb": [c["peak_rss_mb"] for c in cases],
-        "dask_seconds_per_specimen": dask["seconds_per_specimen"],
+        "dask_seconds_per_specimen": dask["seconds_per_specimen"] if dask else None,
         "dask_identical": identical,
-        "cases": [*cases, dask],
+        "cases": [*cases, *dask_cases],
         "commit": commit(),
         "machine": machine(),
         "command": "python benchmarks/bench_scale.py " + " ".join(sys.argv[1:]),
@@ -152,9 +182,14 @@ def main() -> None:
         f"{c['prepare_seconds_per_specimen']:.3f} | {c['landmark_seconds_per_specimen']:.3f} | "
         f"{c['seconds_per_specimen']:.3f} | {c['prepare_peak_rss_mb']:.0f} | "
         f"{c['landmark_peak_rss_mb']:.0f} |"
-        for c in [*cases, dask]
+        for c in [*cases, *dask_cases]
     )
     first, last = cases[0], cases[-1]
+    if dask is None:
+        dask_text = "No `--cluster local` case was run."
+    else:
+        same = "identical" if identical else "DIFFERENT"
+        dask_text = f"`--cluster local` at n = {dask['n']} gives {same} landmarks."
     update_results_section(
         "scale",
         f"""## Scale: cost per specimen and memory as n grows
@@ -170,13 +205,11 @@ the command's process or any of its workers (sampled every 0.2 s).
 
 Seconds per specimen at n = {last["n"]} are {last["seconds_per_specimen"] / first["seconds_per_specimen"]:.2f}x
 those at n = {first["n"]} (target 1.2x); peak RSS {last["peak_rss_mb"] / first["peak_rss_mb"]:.2f}x
-(target 1.2x). `--cluster local` gives {"identical" if identical else "DIFFERENT"} landmarks.
+(target 1.2x). {dask_text}
 """,
     )
-    print(f"wrote {RESULTS_DIR_NAME}", flush=True)
+    print("wrote benchmarks/results/scale.json", flush=True)
 
-
-RESULTS_DIR_NAME = "benchmarks/results/scale.json"
 
 if __name__ == "__main__":
     main()
