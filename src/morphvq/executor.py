@@ -228,17 +228,18 @@ class ProcessExecutor(Executor):
         if self.n_workers == 1 or len(items) <= 1:
             yield from SerialExecutor().map_unordered(task, items, shared)
             return
+        # The pool spawns its workers lazily, at the first submissions: the variables must
+        # stay set until the map is over, so that every BLAS a worker loads (numpy's, scipy's
+        # own) starts single-threaded. Two workers with two BLAS threads each on two cores
+        # run almost three times slower.
         saved = {key: os.environ.get(key) for key in _THREAD_VARIABLES}
         os.environ.update({key: "1" for key in _THREAD_VARIABLES})
-        try:
-            pool = ProcessPoolExecutor(
-                min(self.n_workers, len(items)),
-                mp_context=mp.get_context("spawn"),
-                initializer=_pool_initializer,
-                initargs=(shared,),
-            )
-        finally:
-            _restore(saved)
+        pool = ProcessPoolExecutor(
+            min(self.n_workers, len(items)),
+            mp_context=mp.get_context("spawn"),
+            initializer=_pool_initializer,
+            initargs=(shared,),
+        )
         try:
             pending: dict = {}
             queue = iter(enumerate(items))
@@ -262,6 +263,7 @@ class ProcessExecutor(Executor):
             ) from exc
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+            _restore(saved)
 
 
 def _restore(saved: dict) -> None:

@@ -286,3 +286,16 @@ def test_disk_full_is_one_clear_error_and_the_run_resumes(dataset, work, tmp_pat
             tmp.write_text("partial")
             raise OSError(errno.ENOSPC, "No space left on device")
     assert not (tmp_path / "x.txt").exists() and not list(tmp_path.glob(".x.txt.*"))
+
+
+def _blas_threads(shared, item):
+    import scipy.linalg  # noqa: F401  (loads scipy's own BLAS inside the task)
+    from threadpoolctl import threadpool_info
+
+    return [info["num_threads"] for info in threadpool_info()]
+
+
+def test_pool_workers_run_single_threaded_blas():
+    """Workers spawn lazily: every BLAS they load must start with one thread."""
+    threads = ProcessExecutor(2).map(_blas_threads, [0, 1, 2])
+    assert threads and all(counts and set(counts) == {1} for counts in threads), threads
