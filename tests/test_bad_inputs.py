@@ -703,3 +703,17 @@ def test_specimen_id_with_spaces_in_an_old_work_folder_is_refused_before_any_wor
     line = error_line(result)
     assert result.code == 2 and "['synth 003'] contain a space" in line
     assert "rename their mesh files" in line and not (tmp_path / "out").exists()
+
+
+def test_run_with_too_few_specimens_to_train_fails_before_prepare(tmp_path, data):
+    import shutil
+
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    for path in sorted(data.mesh_dir.iterdir())[:2]:
+        shutil.copy(path, meshes / path.name)
+    out = tmp_path / "o"
+    result = cli("run", meshes, "--templates", data.landmark_dir, "--out", out, "--jobs", 1)
+    line = error_line(result)
+    assert result.code == 2 and "training needs at least 4" in line and "--descriptors wks" in line
+    assert not (out / "work").exists()

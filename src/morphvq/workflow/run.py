@@ -58,6 +58,17 @@ def run_pipeline(
     ):
         if folder is not None and not Path(folder).is_dir():
             raise ConfigError(f"{folder}: the {what} folder does not exist")
+    if learned:
+        from ..io.specimens import find_meshes
+
+        needed = max(2, train_config.batch_shapes + train_config.validation_shapes)
+        found = len(find_meshes(mesh_dir))
+        if found < needed:
+            raise ConfigError(
+                f"{mesh_dir}: {found} meshes, but training needs at least {needed} "
+                f"(TrainConfig.batch_shapes={train_config.batch_shapes}); add specimens or "
+                "use --descriptors wks"
+            )
     if not find_landmark_files(templates_dir):
         raise ConfigError(f"{templates_dir}: no landmark files (.fcsv, .mrk.json) for --templates")
     say(f"prepare {mesh_dir} -> {work}")

@@ -43,9 +43,13 @@ def train_workdir(
     missing = sorted(set(ids) - set(work.specimen_ids()))
     if missing:
         raise ConfigError(f"{work.root}: specimens not prepared: {', '.join(missing)}")
-    if len(ids) < 2:
+    needed = max(2, config.batch_shapes + config.validation_shapes)
+    if len(ids) < needed:
         raise ConfigError(
-            f"{work.root}: training needs at least 2 prepared specimens, got {len(ids)}"
+            f"{work.root}: training needs at least {needed} prepared specimens "
+            f"(TrainConfig.batch_shapes={config.batch_shapes}, validation_shapes="
+            f"{config.validation_shapes}), got {len(ids)}; lower batch_shapes in a --config "
+            "YAML, add specimens, or use the untrained descriptors (--descriptors wks)"
         )
     operators = [work.operators(specimen) for specimen in ids]
     logger.info("training on %d specimens from %s", len(ids), work.root)
