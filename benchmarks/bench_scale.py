@@ -159,8 +159,9 @@ def main() -> None:
     for case in recorded:
         if case["commit"] == head:
             latest[(case["n"], case["cluster"])] = case
-    cases = [latest[k] for k in sorted(latest) if k[1] is None]
-    dask_cases = [latest[k] for k in sorted(latest) if k[1] is not None]
+    order = sorted(latest, key=lambda k: (k[0], k[1] or ""))
+    cases = [latest[k] for k in order if k[1] is None]
+    dask_cases = [latest[k] for k in order if k[1] is not None]
     if not cases:
         raise SystemExit(f"no scale case recorded at {head}")
     dask = dask_cases[0] if dask_cases else None
