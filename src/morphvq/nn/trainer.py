@@ -292,14 +292,11 @@ class Trainer:
             best["epoch"],
         )
 
-    @torch.no_grad()
-    def _validate(self, model, shapes, alpha) -> float:
-        """Mean unsupervised loss over every ordered pair of the held-out shapes."""
-        config = self.config
-        model.eval()
-        rng = np.random.default_rng(config.random_state + 1)  # the same samples every epoch
-        maps = pairwise_maps(
-            [model(shape) for shape in shapes],
+    def _maps(self, features, shapes, rng, alpha):
+        """Maps of every ordered pair, with the losses' needs (one place for steps and validation)."""
+        config, weights = self.config, self.config.losses
+        return pairwise_maps(
+            features,
             shapes,
             n_basis=config.n_fmap_basis,
             n_complex_basis=config.n_complex_fmap_basis,
@@ -308,9 +305,17 @@ class Trainer:
             alpha=alpha,
             n_samples=config.n_soft_samples,
             rng=rng,
-            with_soft_maps=config.losses.coupling != 0 or config.losses.orthogonality_maps == "all",
-            with_complex=config.losses.complex_orthogonality != 0,
+            with_soft_maps=weights.coupling != 0 or weights.orthogonality_maps == "all",
+            with_complex=weights.complex_orthogonality != 0,
         )
+
+    @torch.no_grad()
+    def _validate(self, model, shapes, alpha) -> float:
+        """Mean unsupervised loss over every ordered pair of the held-out shapes."""
+        config = self.config
+        model.eval()
+        rng = np.random.default_rng(config.random_state + 1)  # the same samples every epoch
+        maps = self._maps([model(shape) for shape in shapes], shapes, rng, alpha)
         model.train()
         return float(unsupervised_loss(maps, config.losses)["total"])
 
@@ -334,19 +339,7 @@ class Trainer:
         optimizer.zero_grad(set_to_none=True)
         features = [model(shape) for shape in batch_shapes]
         weights = config.losses
-        maps = pairwise_maps(
-            features,
-            batch_shapes,
-            n_basis=config.n_fmap_basis,
-            n_complex_basis=config.n_complex_fmap_basis,
-            lam=config.fmap_lambda,
-            gamma=config.resolvent_gamma,
-            alpha=alpha,
-            n_samples=config.n_soft_samples,
-            rng=rng,
-            with_soft_maps=weights.coupling != 0 or weights.orthogonality_maps == "all",
-            with_complex=weights.complex_orthogonality != 0,
-        )
+        maps = self._maps(features, batch_shapes, rng, alpha)
         terms = unsupervised_loss(maps, weights)
         if not torch.isfinite(terms["total"]):
             bad = [name for name, value in terms.items() if not torch.isfinite(value)]
