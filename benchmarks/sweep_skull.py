@@ -3,15 +3,13 @@
 Usage: python benchmarks/sweep_skull.py NAME='{"extrinsic": "on", "estimator": {...}}' ...
 
 Needs the prepared work directory of ``bench_skull.py`` (benchmarks/cache/work_skull12000).
-Each argument is a run: LandmarkConfig overrides as JSON, plus an optional "estimator" mapping
-of LandmarkTransfer attributes that are not config keys (extrinsic_samples, extrinsic_widths,
-rank_by_fit). Prints ALPACA's figure and the paper metric per run; the 7 targets include the
+Each argument is a run: LandmarkConfig overrides as JSON (extrinsic_samples, extrinsic_widths
+and rank_by_fit included), plus an optional "work" folder name under benchmarks/cache. Prints ALPACA's figure and the paper metric per run; the 7 targets include the
 four hardest of the collection (wild-derived MOLF and SPRET, C57BLKS, LEWES).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 import time
@@ -20,37 +18,21 @@ import numpy as np
 from _common import ROOT
 from _workdirs import CACHE
 
-import morphvq.workflow.landmark as landmark_module
-from morphvq.config import LandmarkConfig
+from morphvq.config import LandmarkConfig, config_from_dict, config_to_dict
 from morphvq.io.landmarks import read_landmarks
-from morphvq.matching.estimator import LandmarkTransfer
 from morphvq.workflow.evaluate import load_predictions
+from morphvq.workflow.landmark import landmark_workdir
 
 SKULLS = ROOT.parent / "shared" / "data" / "mouse_skull"
 TARGETS = ["MOLF", "SPRET", "C57BLKS", "LEWES", "A_J", "NZB", "BUB"]
 
 
 def run(name: str, spec: dict) -> None:
-    attributes = spec.pop("estimator", {})
     work = CACHE / spec.pop("work", "work_skull12000")
-    config = dataclasses.replace(LandmarkConfig(n_jobs=2), **spec)
-    original = LandmarkTransfer.from_config
-
-    def configured(config):
-        estimator = original(config)
-        for key, value in attributes.items():
-            setattr(estimator, key, tuple(value) if isinstance(value, list) else value)
-        return estimator
-
-    landmark_module.LandmarkTransfer.from_config = staticmethod(configured)
+    config = config_from_dict(LandmarkConfig, {**config_to_dict(LandmarkConfig()), **spec})
     out = CACHE / "skull_sweep" / name
     started = time.perf_counter()
-    try:
-        landmark_module.landmark_workdir(
-            work, SKULLS / "landmarks", out, config=config, targets=TARGETS
-        )
-    finally:
-        landmark_module.LandmarkTransfer.from_config = original
+    landmark_workdir(work, SKULLS / "landmarks", out, config=config, targets=TARGETS)
     predicted = load_predictions(out)
     errors = np.stack(
         [

@@ -23,6 +23,7 @@ __all__ = [
     "LossWeights",
     "TrainConfig",
     "LandmarkConfig",
+    "RunConfig",
     "config_from_dict",
     "config_to_dict",
     "load_yaml_config",
@@ -167,6 +168,9 @@ class LandmarkConfig:
     # pose + deform the template onto the target: "auto" (symmetric bones), "on", "off"
     extrinsic: str = "auto"
     extrinsic_keep: float = 0.5  # with extrinsic: keep this fraction of best-fitting templates
+    extrinsic_samples: int = 1000  # template samples that steer the non-rigid deformation
+    extrinsic_widths: tuple[float, ...] = (0.2, 0.1, 0.05)  # deformation scales, coarse to fine
+    rank_by_fit: bool = True  # with extrinsic: rank templates by the deformed fit, not the map
     n_jobs: int = -1  # worker processes (scikit-learn: -1 all available cores, -2 all but one)
     random_state: int = 0
 
@@ -195,6 +199,20 @@ class LandmarkConfig:
                 "LandmarkConfig.n_templates, preselect and zoomout_samples must be >= 0 (0: all)"
             )
         _check_choice("extrinsic", self.extrinsic, ("auto", "on", "off"))
+        if self.extrinsic_samples < 3:
+            raise ConfigError(
+                f"LandmarkConfig.extrinsic_samples must be >= 3, got {self.extrinsic_samples}"
+            )
+        widths = tuple(self.extrinsic_widths)
+        if not widths or not all(
+            isinstance(w, int | float) and not isinstance(w, bool) and 0.0 < w < 1.0
+            for w in widths
+        ):
+            raise ConfigError(
+                f"LandmarkConfig.extrinsic_widths={self.extrinsic_widths!r}: a non-empty list of "
+                "fractions of the specimen size, each between 0 and 1"
+            )
+        object.__setattr__(self, "extrinsic_widths", tuple(float(w) for w in widths))
         if not 0.0 < self.extrinsic_keep <= 1.0:
             raise ConfigError(
                 f"LandmarkConfig.extrinsic_keep={self.extrinsic_keep!r} must be in (0, 1]"
@@ -208,14 +226,31 @@ class LandmarkConfig:
                 )
 
 
+@dataclass(frozen=True)
+class RunConfig:
+    """Settings of ``morphvq run``: one section per stage it runs (``morphvq config run``)."""
+
+    prepare: ShapeSettings = field(default_factory=ShapeSettings)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    landmark: LandmarkConfig = field(default_factory=LandmarkConfig)
+
+
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ConfigError(f"{name}={value!r} is not one of {', '.join(map(repr, allowed))}")
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
-    """Nested plain dict of a config dataclass (JSON/YAML serialisable)."""
-    return dataclasses.asdict(config)
+    """Nested plain dict of a config dataclass (JSON/YAML serialisable: tuples become lists)."""
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {key: plain(item) for key, item in value.items()}
+        if isinstance(value, list | tuple):
+            return [plain(item) for item in value]
+        return value
+
+    return plain(dataclasses.asdict(config))
 
 
 def config_from_dict(cls: type[T], data: dict[str, Any], source: str = "config") -> T:

@@ -12,6 +12,7 @@ from morphvq.atomic import write_text_atomic
 from morphvq.cli.main import main
 from morphvq.config import (
     LandmarkConfig,
+    RunConfig,
     ShapeSettings,
     TrainConfig,
     config_from_dict,
@@ -36,6 +37,12 @@ from morphvq.errors import ConfigError
         (LandmarkConfig, {"transfer": 3}, "transfer must be a string"),
         (LandmarkConfig, {"n_templates": -3}, "must be >= 0"),
         (LandmarkConfig, {"symmetry": "on"}, "symmetry='on' is not one of"),
+        (LandmarkConfig, {"extrinsic_widths": [0.2, 5.0]}, "extrinsic_widths"),
+        (LandmarkConfig, {"extrinsic_widths": []}, "non-empty list"),
+        (LandmarkConfig, {"extrinsic_samples": 1}, "extrinsic_samples must be >= 3"),
+        (LandmarkConfig, {"rank_by_fit": "yes"}, "rank_by_fit must be true or false"),
+        (RunConfig, {"landmark": {"n_templates": -1}}, "landmark: LandmarkConfig.n_templates"),
+        (RunConfig, {"training": {}}, "unknown key(s) ['training']"),
     ],
 )
 def test_wrong_config_values_are_rejected_by_name(cls, data, words):
@@ -97,7 +104,15 @@ def test_negative_template_count_is_a_usage_error(capsys):
 
 
 @pytest.mark.parametrize(
-    "verb, cls", [("prepare", ShapeSettings), ("train", TrainConfig), ("landmark", LandmarkConfig)]
+    "verb, cls",
+    [
+        ("prepare", ShapeSettings),
+        ("train", TrainConfig),
+        ("landmark", LandmarkConfig),
+        ("correspond", LandmarkConfig),
+        ("semilandmarks", LandmarkConfig),
+        ("run", RunConfig),
+    ],
 )
 def test_config_verb_prints_loadable_defaults(verb, cls, tmp_path, capsys):
     assert main(["config", verb]) == 0
@@ -216,3 +231,80 @@ def test_jobs_and_cluster_on_every_verb_that_runs_per_specimen_work(capsys):
         main(["prepare", "x", "--work", "w", "--jobs", "zero"])
     assert main(["prepare", "x", "--work", "w", "--jobs", "0"]) == 2
     assert "-1 for all cores" in capsys.readouterr().err
+
+
+def _verbs():
+    from morphvq.cli.main import build_parser
+
+    return build_parser()._subparsers._group_actions[0].choices
+
+
+def test_every_argument_of_every_verb_has_help():
+    missing = [
+        f"{verb} {action.dest}"
+        for verb, parser in _verbs().items()
+        for action in parser._actions
+        if action.dest != "help" and not (action.help or "").strip()
+    ]
+    assert not missing, missing
+
+
+@pytest.mark.parametrize(
+    "verb, options",
+    [
+        ("prepare", {"--config", "--id-pattern", "--jobs", "--cluster"}),
+        ("train", {"--config", "--seed", "--device"}),
+        ("landmark", {"--config", "--seed", "--device", "--id-pattern", "--jobs", "--cluster"}),
+        ("correspond", {"--config", "--seed", "--device", "--jobs", "--cluster"}),
+        ("semilandmarks", {"--config", "--seed"}),
+        ("run", {"--config", "--seed", "--device", "--id-pattern", "--jobs", "--cluster"}),
+    ],
+)
+def test_shared_options_on_every_verb_they_apply_to(verb, options):
+    given = {flag for action in _verbs()[verb]._actions for flag in action.option_strings}
+    assert options <= given, sorted(options - given)
+
+
+def test_run_passes_config_sections_seed_device_and_id_pattern(tmp_path, monkeypatch, capsys):
+    """``run`` applies its YAML sections and the shared options to every stage it runs."""
+    import morphvq.workflow.run as run_module
+
+    seen = {}
+
+    def fake_run_pipeline(*args, **kwargs):
+        seen.update(kwargs)
+        raise ConfigError("stopped by the test")
+
+    monkeypatch.setattr(run_module, "run_pipeline", fake_run_pipeline)
+    config = tmp_path / "run.yaml"
+    config.write_text(
+        "prepare:\n  n_basis: 90\ntrain:\n  epochs: 2\n"
+        "landmark:\n  n_templates: 3\n  extrinsic_widths: [0.3, 0.1]\n"
+    )
+    argv = ["run", "meshes", "--templates", "t", "--out", str(tmp_path / "o")]
+    extra = ["--config", str(config), "--seed", "7", "--device", "cpu", "--id-pattern", "(.*)_x"]
+    assert main([*argv, *extra]) == 2
+    assert "stopped by the test" in capsys.readouterr().err
+    assert seen["settings"].n_basis == 90
+    assert seen["train_config"].epochs == 2 and seen["train_config"].random_state == 7
+    landmark = seen["landmark_config"]
+    assert landmark.n_templates == 3 and landmark.random_state == 7
+    assert landmark.extrinsic_widths == (0.3, 0.1)
+    assert seen["device"] == "cpu" and seen["id_pattern"] == "(.*)_x"
+    # Without options the defaults go through unchanged.
+    seen.clear()
+    assert main(argv) == 2
+    assert seen["settings"] == ShapeSettings() and seen["landmark_config"] == LandmarkConfig()
+    assert seen["device"] is None and seen["id_pattern"] is None
+
+
+def test_extrinsic_settings_are_config_keys_the_estimator_receives():
+    from morphvq.matching.estimator import LandmarkTransfer
+
+    config = config_from_dict(
+        LandmarkConfig, {"extrinsic_samples": 40, "extrinsic_widths": [0.3], "rank_by_fit": False}
+    )
+    params = LandmarkTransfer.from_config(config).get_params()
+    assert params["extrinsic_samples"] == 40
+    assert params["extrinsic_widths"] == (0.3,)
+    assert params["rank_by_fit"] is False

@@ -9,6 +9,7 @@ from contextlib import contextmanager
 
 from ..config import (
     LandmarkConfig,
+    RunConfig,
     ShapeSettings,
     TrainConfig,
     config_from_dict,
@@ -130,9 +131,9 @@ def cmd_mesh_from_labels(args: argparse.Namespace) -> int:
     return 0
 
 
-def _config(cls, path, **overrides):
-    """A config from an optional YAML file, with the command line's non-None values on top."""
-    config = load_yaml_config(cls, path) if path else cls()
+def _config(cls, path, base=None, **overrides):
+    """A config from a YAML file (else ``base``, else defaults), command-line values on top."""
+    config = load_yaml_config(cls, path) if path else base if base is not None else cls()
     overrides = {key: value for key, value in overrides.items() if value is not None}
     if not overrides:
         return config
@@ -156,6 +157,7 @@ def _landmark_config(args: argparse.Namespace) -> LandmarkConfig:
         transfer=getattr(args, "transfer", None),
         combine=getattr(args, "combine", None),
         n_templates=getattr(args, "n_templates", None),
+        random_state=getattr(args, "seed", None),
     )
 
 
@@ -244,6 +246,7 @@ def cmd_landmark(args: argparse.Namespace) -> int:
             config=_landmark_config(args),
             targets=args.targets,
             id_pattern=args.id_pattern,
+            device=args.device or "auto",
             executor=executor,
         )
     _print_landmark_summary(summary)
@@ -295,6 +298,8 @@ def cmd_correspond(args: argparse.Namespace) -> int:
             args.out,
             model_path=args.model,
             targets=args.targets,
+            config=_landmark_config(args),
+            device=args.device or "auto",
             executor=executor,
         )
     _say(f"dense maps into {args.reference}: {out} (<target>.npz, index.json)")
@@ -305,6 +310,8 @@ def cmd_correspond(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from ..workflow.run import run_pipeline
 
+    config = _config(RunConfig, args.config)
+    seeds = {} if args.seed is None else {"random_state": args.seed}
     with _executor(args) as executor:
         summary = run_pipeline(
             args.mesh_dir,
@@ -315,6 +322,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             target_vertices=args.vertices or None,
             epochs=args.epochs,
             learned=args.descriptors == "learned",
+            settings=config.prepare,
+            train_config=_config(TrainConfig, None, **seeds, base=config.train),
+            landmark_config=_config(LandmarkConfig, None, **seeds, base=config.landmark),
+            id_pattern=args.id_pattern,
+            device=args.device,
             executor=executor,
             progress=_say,
         )
@@ -328,7 +340,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_config(args: argparse.Namespace) -> int:
     import yaml
 
-    cls = {"prepare": ShapeSettings, "train": TrainConfig, "landmark": LandmarkConfig}[args.verb]
+    cls = {
+        "prepare": ShapeSettings,
+        "train": TrainConfig,
+        "landmark": LandmarkConfig,
+        "correspond": LandmarkConfig,
+        "semilandmarks": LandmarkConfig,
+        "run": RunConfig,
+    }[args.verb]
     _say(f"# default {cls.__name__} for `morphvq {args.verb} --config FILE`")
     _say(yaml.safe_dump(config_to_dict(cls()), sort_keys=False).rstrip())
     return 0

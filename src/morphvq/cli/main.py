@@ -18,6 +18,8 @@ from ..errors import MorphvqError
 __all__ = ["main", "build_parser"]
 
 
+CONFIG_VERBS = ("prepare", "train", "landmark", "correspond", "semilandmarks", "run")
+
 EXIT_CODES = (
     "exit codes: 0 everything done; 1 done, but some specimens failed or were skipped (listed "
     "on stderr and in the report); 2 usage, configuration or input error (nothing written); "
@@ -77,56 +79,105 @@ def build_parser() -> argparse.ArgumentParser:
     )
     from ..io.meshes import MESH_FORMATS
 
+    # Options that mean the same on every verb that takes them.
+    seeded = argparse.ArgumentParser(add_help=False)
+    seeded.add_argument(
+        "--seed", type=int, default=None, help="random seed (default 0: runs are reproducible)"
+    )
+    device = argparse.ArgumentParser(add_help=False)
+    device.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default=None,
+        help="where the network runs (default auto: CUDA when present)",
+    )
+    ids = argparse.ArgumentParser(add_help=False)
+    ids.add_argument(
+        "--id-pattern",
+        default=None,
+        metavar="REGEX",
+        help="regular expression whose group 'id' (or first group) is the specimen id in file "
+        "names (default: the name without extension and suffixes such as _Model, _LM)",
+    )
     add_parser = sub.add_parser
 
-    def add_verb(name: str, scales: bool = False, **kwargs):
+    def add_verb(name: str, scales: bool = False, options=(), **kwargs):
         parents = [common, scale] if scales else [common]
-        return add_parser(name, parents=parents, epilog=EXIT_CODES, **kwargs)
+        return add_parser(name, parents=[*parents, *options], epilog=EXIT_CODES, **kwargs)
 
     sub.add_parser = add_verb  # type: ignore[method-assign]
 
+    def config_option(p, what: str) -> None:
+        p.add_argument(
+            "--config",
+            type=Path,
+            default=None,
+            help=f"YAML with {what} (`morphvq config {p.prog.split()[-1]}` prints the "
+            "defaults); command-line options override it",
+        )
+
+    def model_or_wks(p) -> None:
+        source = p.add_mutually_exclusive_group(required=True)
+        source.add_argument("--model", type=Path, help="trained model (.pt, `morphvq train`)")
+        source.add_argument(
+            "--descriptors", choices=("wks",), help="untrained baseline descriptors (no model)"
+        )
+
+    work_help = "work directory made by `morphvq prepare`"
+    vertices_help = (
+        f"decimate larger meshes to about this many vertices (default {DEFAULT_TARGET_VERTICES}; "
+        "0 keeps the full resolution)"
+    )
+
     p = sub.add_parser(
-        "prepare", scales=True, help="check, repair, decimate meshes and precompute operators"
+        "prepare",
+        scales=True,
+        options=[ids],
+        help="check, repair, decimate meshes and precompute operators",
     )
     p.add_argument("mesh_dir", type=Path, help=f"folder of meshes ({' '.join(MESH_FORMATS)})")
     p.add_argument("--work", type=Path, required=True, help="work directory to create or resume")
     p.add_argument(
-        "--vertices",
-        type=_non_negative_int,
-        default=DEFAULT_TARGET_VERTICES,
-        help=f"decimate larger meshes to about this many vertices (default {DEFAULT_TARGET_VERTICES}; "
-        "0 keeps the full resolution)",
+        "--vertices", type=_non_negative_int, default=DEFAULT_TARGET_VERTICES, help=vertices_help
     )
-    p.add_argument("--id-pattern", default=None, help="regex whose first group is the specimen id")
     p.add_argument(
-        "--repair-manifold", action="store_true", help="full repair with pymeshfix (extra)"
+        "--repair-manifold",
+        action="store_true",
+        help="full repair with pymeshfix (optional GPL extra: pip install 'morphvq[repair]')",
     )
-    p.add_argument("--config", type=Path, default=None, help="YAML with ShapeSettings fields")
-
-    p = sub.add_parser("train", help="unsupervised training of the feature network")
-    p.add_argument("work_dir", type=Path)
-    p.add_argument("--model", type=Path, required=True, help="where to write the model (.pt)")
-    p.add_argument("--epochs", type=_positive_int, default=None)
-    p.add_argument("--resume", action="store_true", help="continue from --model's checkpoint")
-    p.add_argument("--config", type=Path, default=None, help="YAML with TrainConfig fields")
-    p.add_argument("--specimens", nargs="*", default=None, help="train on these ids only")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None)
+    config_option(p, "ShapeSettings fields")
 
     p = sub.add_parser(
-        "landmark", scales=True, help="place landmarks on every specimen from templates"
+        "train", options=[seeded, device], help="unsupervised training of the feature network"
     )
-    p.add_argument("work_dir", type=Path, help="work directory made by `morphvq prepare`")
-    source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--model", type=Path, help="trained model (.pt)")
-    source.add_argument("--descriptors", choices=("wks",), help="untrained baseline descriptors")
+    p.add_argument("work_dir", type=Path, help=work_help)
+    p.add_argument("--model", type=Path, required=True, help="where to write the model (.pt)")
     p.add_argument(
-        "--templates", type=Path, required=True, help="folder of template landmark files"
+        "--epochs", type=_positive_int, default=None, help="passes over the shapes (default 3)"
     )
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--resume", action="store_true", help="continue from --model's checkpoint")
+    config_option(p, "TrainConfig fields")
+    p.add_argument(
+        "--specimens", nargs="*", default=None, help="train on these ids only (default: all)"
+    )
+
+    p = sub.add_parser(
+        "landmark",
+        scales=True,
+        options=[ids, seeded, device],
+        help="place landmarks on every specimen from templates",
+    )
+    p.add_argument("work_dir", type=Path, help=work_help)
+    model_or_wks(p)
+    p.add_argument(
+        "--templates",
+        type=Path,
+        required=True,
+        help="folder of template landmark files (.fcsv, .mrk.json), named like their meshes",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output folder (created or resumed)")
     p.add_argument("--targets", nargs="*", default=None, help="ids to landmark (default: all)")
-    p.add_argument("--id-pattern", default=None)
-    p.add_argument("--config", type=Path, default=None, help="YAML with LandmarkConfig fields")
+    config_option(p, "LandmarkConfig fields")
     from ..matching.combine import COMBINERS
     from ..matching.transfer import TRANSFERS
 
@@ -150,58 +201,92 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     p = sub.add_parser(
-        "correspond", scales=True, help="export dense point-to-point maps between specimens"
+        "correspond",
+        scales=True,
+        options=[seeded, device],
+        help="export dense point-to-point maps between specimens",
     )
-    p.add_argument("work_dir", type=Path, help="work directory made by `morphvq prepare`")
-    source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--model", type=Path)
-    source.add_argument("--descriptors", choices=("wks",))
+    p.add_argument("work_dir", type=Path, help=work_help)
+    model_or_wks(p)
     p.add_argument("--reference", required=True, help="specimen id every map points into")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--targets", nargs="*", default=None)
+    p.add_argument("--out", type=Path, required=True, help="output folder (<target>.npz)")
+    p.add_argument("--targets", nargs="*", default=None, help="ids to map (default: all)")
+    config_option(p, "LandmarkConfig fields (the spectral ones apply)")
 
     p = sub.add_parser("evaluate", help="compare landmarks with ground truth; write a report")
-    p.add_argument("out_dir", type=Path, help="folder of predicted landmark files")
-    p.add_argument("--truth", type=Path, required=True)
+    p.add_argument(
+        "out_dir", type=Path, help="folder of predicted landmark files (`morphvq landmark --out`)"
+    )
+    p.add_argument("--truth", type=Path, required=True, help="folder of ground-truth landmarks")
     p.add_argument("--compare", type=Path, default=None, help="another method's landmark folder")
-    p.add_argument("--compare-name", default="MALPACA")
-    p.add_argument("--report", type=Path, required=True)
+    p.add_argument(
+        "--compare-name", default="MALPACA", help="name of --compare in tables (default MALPACA)"
+    )
+    p.add_argument("--report", type=Path, required=True, help="folder for the HTML report")
     p.add_argument("--work", type=Path, default=None, help="work dir, for pictures on the meshes")
 
-    p = sub.add_parser("run", scales=True, help="prepare, train, landmark and evaluate in one go")
-    p.add_argument("mesh_dir", type=Path)
-    p.add_argument("--templates", type=Path, required=True)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--truth", type=Path, default=None, help="ground truth for the report")
-    p.add_argument("--compare", type=Path, default=None)
-    p.add_argument(
-        "--vertices",
-        type=_non_negative_int,
-        default=DEFAULT_TARGET_VERTICES,
-        help="decimate larger meshes to about this many vertices (0: full resolution)",
+    p = sub.add_parser(
+        "run",
+        scales=True,
+        options=[ids, seeded, device],
+        help="prepare, train, landmark and evaluate in one go",
     )
-    p.add_argument("--epochs", type=_positive_int, default=None)
-    p.add_argument("--descriptors", choices=("wks", "learned"), default="learned")
+    p.add_argument("mesh_dir", type=Path, help=f"folder of meshes ({' '.join(MESH_FORMATS)})")
+    p.add_argument(
+        "--templates",
+        type=Path,
+        required=True,
+        help="folder of template landmark files (.fcsv, .mrk.json), named like their meshes",
+    )
+    p.add_argument(
+        "--out", type=Path, required=True, help="output folder (landmarks, work/, report/)"
+    )
+    p.add_argument("--truth", type=Path, default=None, help="ground truth for the report")
+    p.add_argument(
+        "--compare", type=Path, default=None, help="another method's landmarks, for the report"
+    )
+    p.add_argument(
+        "--vertices", type=_non_negative_int, default=DEFAULT_TARGET_VERTICES, help=vertices_help
+    )
+    p.add_argument("--epochs", type=_positive_int, default=None, help="training epochs (default 3)")
+    p.add_argument(
+        "--descriptors",
+        choices=("wks", "learned"),
+        default="learned",
+        help="learned: train the network first (default); wks: untrained baseline, no training",
+    )
+    config_option(p, "prepare:, train: and landmark: sections")
 
     from .shape_commands import add_shape_space_parser
 
     add_shape_space_parser(sub)
 
     p = sub.add_parser("config", help="print a verb's default settings as YAML (for --config)")
-    p.add_argument("verb", choices=("prepare", "train", "landmark"), help="whose settings")
+    p.add_argument("verb", choices=CONFIG_VERBS, help="whose settings")
 
     p = sub.add_parser("demo", help="the whole pipeline on generated synthetic specimens")
-    p.add_argument("--out", type=Path, default=Path("morphvq-demo"))
-    p.add_argument("--specimens", type=int, default=12)
-    p.add_argument("--vertices", type=int, default=2000)
-    p.add_argument("--epochs", type=_positive_int, default=None)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("morphvq-demo"),
+        help="output folder (default morphvq-demo)",
+    )
+    p.add_argument(
+        "--specimens", type=_positive_int, default=12, help="synthetic specimens (default 12)"
+    )
+    p.add_argument(
+        "--vertices", type=_positive_int, default=2000, help="vertices per specimen (default 2000)"
+    )
+    p.add_argument("--epochs", type=_positive_int, default=None, help="training epochs (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the specimens (default 0)")
 
     p = sub.add_parser("mesh-from-labels", help="surface mesh (mm, LPS) from a CT label volume")
-    p.add_argument("volume", type=Path)
+    p.add_argument("volume", type=Path, help="label volume (NIfTI or another format nibabel reads)")
     p.add_argument("--out", type=Path, required=True, help="mesh file to write (.ply, .obj ...)")
     p.add_argument("--label", type=int, default=None, help="label value (default: any non-zero)")
-    p.add_argument("--vertices", type=int, default=12000)
+    p.add_argument(
+        "--vertices", type=int, default=12000, help="vertices of the mesh (default 12000)"
+    )
     p.add_argument(
         "--spacing", type=float, nargs=3, default=None, help="override voxel spacing (mm)"
     )
@@ -263,6 +348,12 @@ def main(argv: list[str] | None = None) -> int:
     except MorphvqError as exc:
         error, code = str(exc), 2
         print(f"morphvq {args.command}: error: {exc}", file=sys.stderr)
+    except BrokenPipeError:
+        # The reader of stdout went away (`morphvq config run | head`): nothing left to say.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         error, code = "interrupted", 130
         print(

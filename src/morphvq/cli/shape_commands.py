@@ -70,15 +70,24 @@ def _add_semilandmarks_parser(sub) -> argparse.ArgumentParser:
         help="landmark folder (`morphvq landmark --out`) whose landmarks come first in each file",
     )
     p.add_argument("--targets", nargs="*", default=None, help="ids to carry to (default: all)")
-    p.add_argument("--config", type=Path, default=None, help="YAML with LandmarkConfig fields")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="YAML with LandmarkConfig fields (`morphvq config semilandmarks` prints them)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=None, help="random seed (default 0: runs are reproducible)"
+    )
     return p
 
 
 def cmd_semilandmarks(args: argparse.Namespace) -> int:
-    from ..config import LandmarkConfig, load_yaml_config
+    from ..config import LandmarkConfig
     from ..workflow.semilandmarks import semilandmark_workdir
+    from .commands import _config
 
-    config = load_yaml_config(LandmarkConfig, args.config) if args.config else LandmarkConfig()
+    config = _config(LandmarkConfig, args.config, random_state=args.seed)
     summary = semilandmark_workdir(
         args.work_dir,
         args.reference,

@@ -78,6 +78,7 @@ def correspond_workdir(
     model_path: str | Path | None = None,
     targets: Sequence[str] | None = None,
     config: LandmarkConfig = LandmarkConfig(),
+    device: str = "auto",
     executor: Executor | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> Path:
@@ -91,7 +92,8 @@ def correspond_workdir(
     work = WorkDir(work_dir).load()
     if work.record(reference) is None or not work.record(reference).ok:
         raise ConfigError(f"{work.root}: reference specimen {reference!r} is not prepared")
-    source = DescriptorSource(work, model_path).check()  # a bad model fails before any work
+    # A bad model fails before any work; the network runs here, on ``device``.
+    source = DescriptorSource(work, model_path, device=device).check()
     out_dir = ensure_writable_folder(out_dir, "output folder (--out)")
     target_ids = [t for t in (targets or work.specimen_ids()) if t != reference]
     matcher = matcher_from_config(config)
