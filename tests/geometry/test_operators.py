@@ -14,7 +14,6 @@ from morphvq.geometry.descriptors import wks
 from morphvq.geometry.gradients import tangent_frames, vertex_gradient_operators
 from morphvq.geometry.laplacian import cotan_laplacian, face_areas, lumped_mass
 from morphvq.geometry.precompute import compute_operators
-from morphvq.geometry.shape import Shape
 
 SMALL = ShapeSettings(n_basis=20, n_wks=16, n_complex_basis=10)
 
@@ -155,22 +154,3 @@ def test_truncated_cache_entry_is_recomputed(tmp_path, ellipsoid):
     path = cache.path_for(operator_cache_key(*ellipsoid, SMALL))
     path.write_bytes(path.read_bytes()[:1000])
     assert cache.load(operator_cache_key(*ellipsoid, SMALL)) is None
-
-
-def test_shape_is_immutable_and_lazy(ellipsoid):
-    shape = Shape(*ellipsoid, name="e", settings=SMALL)
-    assert "operators" not in shape.__dict__
-    with pytest.raises(ValueError):
-        shape.vertices[0, 0] = 1.0
-    assert shape.wks.shape == (len(ellipsoid[0]), 16)
-    assert shape.basis.evecs.flags.writeable is False
-    assert shape.scaled_to_unit_area().centered().n_vertices == shape.n_vertices
-
-
-def test_shape_rejects_bad_arrays():
-    from morphvq.errors import MeshError
-
-    with pytest.raises(MeshError, match="face indices"):
-        Shape(np.zeros((4, 3)), np.array([[0, 1, 99]]), source="bad.ply")
-    with pytest.raises(MeshError, match="non-finite"):
-        Shape(np.full((4, 3), np.nan), np.array([[0, 1, 2]]), source="nan.ply")

@@ -183,9 +183,10 @@ def test_validator_messages(vertices, faces, message):
 
 def test_validator_skips_geometry_when_asked():
     vertices = np.array([[np.nan, 0, 0], [1, 0, 0], [0, 1, 0]])
-    validate_mesh_arrays(vertices, np.array([[0, 1, 2]]), "toy.ply", check_geometry=False)
+    validate_mesh_arrays(vertices, np.array([[0, 1, 2]]), "toy.ply", allow_nonfinite=True)
     with pytest.raises(MeshError, match="1 NaN"):
         validate_mesh_arrays(vertices, np.array([[0, 1, 2]]), "toy.ply")
+    validate_mesh_arrays(np.ones((3, 3)), np.array([[0, 1, 1]]), "toy.ply", allow_repeated=True)
 
 
 def test_write_rejects_invalid_arrays(tmp_path):

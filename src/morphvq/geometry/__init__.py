@@ -1,6 +1,6 @@
 """Geometry: mesh checks and repair, spectral operators, descriptors, synthetic specimens.
 
-Pure numpy/scipy functions on arrays, plus the lazily evaluated :class:`Shape`.
+Pure numpy/scipy functions on arrays.
 """
 
 from .batch import PrecomputeOutcome, precompute_operators
@@ -14,7 +14,6 @@ from .mesh_check import MeshReport, check_mesh
 from .operators import ShapeOperators
 from .precompute import compute_operators, normalize_unit_area
 from .repair import PreparedMesh, Repair, RepairResult, prepare_mesh, repair_mesh
-from .shape import Shape, SpectralBasis
 from .spectral import generalized_eigenpairs
 from .synthetic import (
     SyntheticDataset,
@@ -32,9 +31,7 @@ __all__ = [
     "PreparedMesh",
     "Repair",
     "RepairResult",
-    "Shape",
     "ShapeOperators",
-    "SpectralBasis",
     "SyntheticDataset",
     "SyntheticSpecimen",
     "check_mesh",

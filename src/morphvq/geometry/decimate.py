@@ -11,6 +11,7 @@ import logging
 import numpy as np
 
 from ..errors import MeshError
+from ..io.mesh_arrays import validate_mesh_arrays
 from .mesh_check import check_mesh
 
 __all__ = ["decimate_to_vertices"]
@@ -68,8 +69,10 @@ def decimate_to_vertices(
     Raises
     ------
     MeshError
-        When ``target_vertices`` is below 4 or the decimated mesh lost closedness or
-        manifoldness that the input had (then pick a larger target).
+        When the arrays are malformed or hold NaN/inf coordinates
+        (:func:`~morphvq.io.mesh_arrays.validate_mesh_arrays`), ``target_vertices`` is below
+        4, or the decimated mesh lost closedness or manifoldness that the input had (then pick
+        a larger target).
 
     Examples
     --------
@@ -79,8 +82,7 @@ def decimate_to_vertices(
     >>> abs(len(vertices) - 500) <= 25
     True
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
+    vertices, faces = validate_mesh_arrays(vertices, faces, allow_repeated=True)
     target_vertices = int(target_vertices)
     if target_vertices < 4:
         raise MeshError(f"target_vertices must be at least 4, got {target_vertices}")

@@ -14,7 +14,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
-from ..errors import MeshError
+from ..io.mesh_arrays import validate_mesh_arrays
 
 __all__ = [
     "MeshReport",
@@ -114,23 +114,6 @@ class MeshReport:
     def as_dict(self) -> dict[str, int | float | bool | None]:
         """Plain built-in values, ready for JSON or a CSV row."""
         return asdict(self)
-
-
-def _as_arrays(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise MeshError(f"vertices must be (n, 3), got shape {vertices.shape}")
-    if faces.size == 0:
-        faces = faces.reshape(0, 3)
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise MeshError(f"faces must be (m, 3) triangles, got shape {faces.shape}")
-    faces = faces.astype(np.int64, copy=False)
-    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise MeshError(
-            f"face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]"
-        )
-    return vertices, faces
 
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -334,13 +317,18 @@ def _non_manifold_vertex_count(
     return int(np.count_nonzero(fans_per_vertex > 1))
 
 
-def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshReport:
+def check_mesh(vertices: np.ndarray, faces: np.ndarray, source: str | None = None) -> MeshReport:
     """Count every defect a repair step addresses, so each file gets a one-line verdict.
 
     Parameters
     ----------
     vertices : (n_vertices, 3) float64
+        Non-finite coordinates are counted, not refused.
     faces : (n_faces, 3) int64
+        May be empty (a report of a point cloud) and may repeat a vertex (counted as
+        degenerate).
+    source : str, optional
+        File named in error messages.
 
     Returns
     -------
@@ -349,7 +337,8 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshReport:
     Raises
     ------
     MeshError
-        When the arrays have the wrong shape or a face index is out of range.
+        When :func:`~morphvq.io.mesh_arrays.validate_mesh_arrays` refuses the arrays: wrong
+        shape or dtype, or a face index out of range.
 
     Examples
     --------
@@ -359,7 +348,9 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshReport:
     >>> report.n_components, report.genus, report.is_closed, round(report.volume, 6)
     (1, 0, True, 1.0)
     """
-    vertices, faces = _as_arrays(vertices, faces)
+    vertices, faces = validate_mesh_arrays(
+        vertices, faces, source, allow_nonfinite=True, allow_repeated=True, allow_empty=True
+    )
     n_vertices, n_faces = len(vertices), len(faces)
     nonfinite = ~np.all(np.isfinite(vertices), axis=1)
     referenced = np.zeros(n_vertices, dtype=bool)

@@ -14,6 +14,7 @@ import scipy.sparse as sp
 
 from ..config import ShapeSettings
 from ..errors import MeshError
+from ..io.mesh_arrays import validate_mesh_arrays
 from .gradients import tangent_frames, vertex_gradient_operators
 from .laplacian import face_areas, laplacian_and_mass
 from .operators import ShapeOperators
@@ -63,11 +64,14 @@ def compute_operators(
     Raises
     ------
     MeshError
-        If the mesh is degenerate so that the eigenproblem cannot be solved.
+        If the arrays are malformed or hold NaN/inf coordinates
+        (:func:`~morphvq.io.mesh_arrays.validate_mesh_arrays`), or the mesh is degenerate so
+        that the eigenproblem cannot be solved.
     """
     where = source or "mesh"
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
+    # Zero-area faces are tolerated (the cotangent weights clamp them); NaN/inf coordinates are
+    # not, they would spread through every operator.
+    vertices, faces = validate_mesh_arrays(vertices, faces, where, allow_repeated=True)
     started = time.perf_counter()
     vertices_normalized, center, scale = normalize_unit_area(vertices, faces)
     stiffness, mass = laplacian_and_mass(vertices_normalized, faces, settings.laplacian)

@@ -4,7 +4,7 @@ Each step records what it changed and why (a :class:`Repair`, also logged), and 
 never merged or renumbered silently: ``vertex_map`` relates every output vertex to its input
 row, so landmark vertex indices can be carried across the repair.
 
-Why one module of about 620 lines: the repair pipeline, whose steps run in a fixed order and share one report.
+Why one module of about 620 lines: the repair pipeline, whose steps run in a fixed order and share one report; prepare_mesh stays with it because it is that pipeline run around decimation (and the workflow imports it from here).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import MeshError
+from ..io.mesh_arrays import validate_mesh_arrays
 from .decimate import decimate_to_vertices
 from .mesh_check import (
     MeshReport,
@@ -475,7 +476,10 @@ def repair_mesh(
     Raises
     ------
     MeshError
-        One line naming ``source``: when fewer than 4 vertices or no faces remain.
+        One line naming ``source``: when the arrays are malformed (see
+        :func:`~morphvq.io.mesh_arrays.validate_mesh_arrays`; NaN/inf coordinates and
+        repeated-index faces are accepted, they are what this removes), or when fewer than 4
+        vertices or no faces remain.
 
     Examples
     --------
@@ -486,16 +490,10 @@ def repair_mesh(
     (['duplicate_faces'], 12)
     """
     where = str(source) if source is not None else "mesh"
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-        raise MeshError(
-            f"{where}: need (n, 3) vertices and (m, 3) triangle faces, got {vertices.shape} and "
-            f"{faces.shape}; triangulate the mesh first"
-        )
-    faces = faces.astype(np.int64)
-    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise MeshError(f"{where}: face indices out of range [0, {len(vertices)}); file is corrupt")
+    # NaN/inf vertices and repeated-index faces are what the steps below remove.
+    vertices, faces = validate_mesh_arrays(
+        vertices, faces, where, allow_nonfinite=True, allow_repeated=True
+    )
     state = _State(vertices.copy(), faces.copy(), where)
 
     _drop_bad_elements(state)
@@ -571,7 +569,10 @@ def prepare_mesh(
     MeshError
         One line naming ``source`` when the mesh cannot be made usable.
     """
-    report_before = check_mesh(vertices, faces)
+    vertices, faces = validate_mesh_arrays(
+        vertices, faces, source, allow_nonfinite=True, allow_repeated=True
+    )
+    report_before = check_mesh(vertices, faces, source)
     options = dict(
         drop_fragments=drop_fragments,
         min_component_fraction=min_component_fraction,

@@ -3,9 +3,11 @@
 Landmark transfer refers to vertices by index, so a loader that merges duplicate vertices or
 drops unused ones silently corrupts every downstream result. Every reader here therefore keeps
 the file's vertex order and coordinates, and every failure is a :class:`~morphvq.errors.MeshError`
-that names the file and the fix instead of a parser traceback.
+that names the file and the fix instead of a parser traceback. The checks of the arrays
+themselves are :func:`~morphvq.io.mesh_arrays.validate_mesh_arrays`, shared with every other
+stage (re-exported here).
 
-Why one module of about 580 lines: the mesh format table: every reader and writer with its declared-count check, in one place.
+Why one module of about 550 lines: the mesh format table: every reader and writer with its declared-count check, in one place.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import MeshError
 from ..registry import Registry
+from .mesh_arrays import validate_mesh_arrays
 
 __all__ = [
     "MESH_FORMATS",
@@ -64,7 +67,6 @@ _PARSE_ERRORS = (
     UnicodeDecodeError,
     struct.error,
 )
-_REPAIR_HINT = "run `morphvq prepare` on it, which repairs or removes bad vertices and faces"
 
 
 @dataclass(frozen=True)
@@ -89,10 +91,12 @@ class MeshData:
     source: str | None = None
 
     def __post_init__(self) -> None:
-        vertices = np.array(self.vertices, dtype=np.float64)
-        faces_in = np.asarray(self.faces)
-        validate_mesh_arrays(vertices, faces_in, self.source, check_geometry=False)
-        faces = np.array(faces_in, dtype=np.int64)
+        vertices, faces = validate_mesh_arrays(
+            self.vertices, self.faces, self.source, allow_nonfinite=True, allow_repeated=True
+        )
+        # Copies, so that making them read-only leaves the caller's arrays writable.
+        vertices = np.array(vertices, dtype=np.float64)
+        faces = np.array(faces, dtype=np.int64)
         vertices.setflags(write=False)
         faces.setflags(write=False)
         object.__setattr__(self, "vertices", vertices)
@@ -107,90 +111,6 @@ class MeshData:
     def n_faces(self) -> int:
         """Number of triangles."""
         return int(self.faces.shape[0])
-
-
-def validate_mesh_arrays(
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    source: str | os.PathLike | None,
-    *,
-    check_geometry: bool = True,
-) -> None:
-    """Reject arrays that would crash or silently corrupt the geometry stage.
-
-    Parameters
-    ----------
-    vertices : (n_vertices, 3) float array
-    faces : (n_faces, 3) integer array
-        Zero-based indices; both ends of the range are checked (an index of 99 on a
-        4-vertex mesh and a negative index are both errors).
-    source : str, path or None
-        Named in error messages.
-    check_geometry : bool, default True
-        Also require finite coordinates and no face that repeats a vertex. The repair stage
-        turns this off so it can receive a mesh with NaNs and fix it.
-
-    Raises
-    ------
-    MeshError
-        Naming ``source``, what is wrong and how to fix it.
-    """
-    where = str(source) if source is not None else "mesh"
-    vertices = np.asarray(vertices)
-    faces = np.asarray(faces)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise MeshError(
-            f"{where}: vertices must have shape (n_vertices, 3), got {vertices.shape}; "
-            "only 3D meshes are supported"
-        )
-    if vertices.shape[0] == 0:
-        raise MeshError(f"{where}: the mesh has no vertices; check that the file is not empty")
-    if not np.issubdtype(vertices.dtype, np.number) or np.issubdtype(
-        vertices.dtype, np.complexfloating
-    ):
-        raise MeshError(f"{where}: vertex coordinates must be real numbers, got {vertices.dtype}")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise MeshError(
-            f"{where}: faces must have shape (n_faces, 3) (triangles), got {faces.shape}; "
-            "triangulate the mesh first"
-        )
-    if faces.shape[0] == 0:
-        raise MeshError(
-            f"{where}: the mesh has no faces (a point cloud); morphvq needs a triangle surface, "
-            "reconstruct one (e.g. Poisson reconstruction) before landmarking"
-        )
-    if not np.issubdtype(faces.dtype, np.integer):
-        raise MeshError(
-            f"{where}: face indices must be integers, got {faces.dtype}; "
-            "cast them with faces.astype(np.int64) if they are whole numbers"
-        )
-    n_vertices = vertices.shape[0]
-    low, high = int(faces.min()), int(faces.max())
-    if low < 0 or high >= n_vertices:
-        bad_rows = np.flatnonzero(np.any((faces < 0) | (faces >= n_vertices), axis=1))
-        raise MeshError(
-            f"{where}: face indices must lie in [0, {n_vertices - 1}] for {n_vertices} vertices, "
-            f"found range [{low}, {high}] in {bad_rows.size} face(s) (first: face {bad_rows[0]}); "
-            "the file is corrupt or its faces are 1-based"
-        )
-    if not check_geometry:
-        return
-    finite_rows = np.all(np.isfinite(vertices), axis=1)
-    if not np.all(finite_rows):
-        n_nan = int(np.count_nonzero(np.any(np.isnan(vertices), axis=1)))
-        n_bad = int(np.count_nonzero(~finite_rows))
-        raise MeshError(
-            f"{where}: {n_bad} of {n_vertices} vertex rows are not finite "
-            f"({n_nan} NaN, {n_bad - n_nan} infinite); {_REPAIR_HINT}"
-        )
-    repeated = (
-        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    )
-    if np.any(repeated):
-        raise MeshError(
-            f"{where}: {int(np.count_nonzero(repeated))} degenerate face(s) repeat a vertex "
-            f"(first: face {int(np.flatnonzero(repeated)[0])}); {_REPAIR_HINT}"
-        )
 
 
 def read_mesh(path: str | os.PathLike, validate: bool = True) -> MeshData:
@@ -245,7 +165,9 @@ def read_mesh(path: str | os.PathLike, validate: bool = True) -> MeshData:
             n_corners,
             len(vertices),
         )
-    validate_mesh_arrays(vertices, faces, path, check_geometry=validate)
+    vertices, faces = validate_mesh_arrays(
+        vertices, faces, path, allow_nonfinite=not validate, allow_repeated=not validate
+    )
     return MeshData(vertices=vertices, faces=faces, source=str(path))
 
 
@@ -297,7 +219,7 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray)
             f"{path}: cannot write mesh extension {extension or '(none)'!r}; "
             f"choose one of {', '.join(MESH_FORMATS)}"
         )
-    validate_mesh_arrays(vertices, faces, path)
+    vertices, faces = validate_mesh_arrays(vertices, faces, path)
     file_format = MESH_FORMATS[extension]
     if file_format.requires is not None:
         file_format.requires(path)  # fail before creating a temporary file, naming the real path

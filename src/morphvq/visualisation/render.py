@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.mesh_arrays import validate_mesh_arrays
 from ._figure import _new_figure, _save_png
 
 __all__ = [
@@ -153,6 +154,7 @@ def render_mesh(
     window: tuple[float, float, float, float] | None = None,
     ambient: float = 0.35,
     max_faces: int = 30_000,
+    source: str | os.PathLike | None = None,
 ) -> MeshView:
     """Draw a shaded mesh on a 2-D matplotlib ``Axes`` and return the camera used.
 
@@ -176,20 +178,25 @@ def render_mesh(
         Light that reaches faces turned away from the lamp, in [0, 1].
     max_faces : int
         Meshes with more faces are decimated by vertex clustering first, for speed.
+    source : str or path, optional
+        File the mesh came from, named in error messages.
 
     Returns
     -------
     MeshView
         Camera and drawn triangles, for :meth:`MeshView.project` and :meth:`MeshView.visible`.
+
+    Raises
+    ------
+    MeshError
+        A :class:`ValueError` subclass: malformed arrays or NaN/inf coordinates (see
+        :func:`~morphvq.io.mesh_arrays.validate_mesh_arrays`; zero-area faces are drawn).
+    ValueError
+        ``vertex_colors`` of the wrong shape.
     """
     from matplotlib.collections import PolyCollection
 
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"need (n, 3) vertices and faces, got {vertices.shape}, {faces.shape}")
-    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise ValueError(f"face indices must lie in [0, {len(vertices)})")
+    vertices, faces = validate_mesh_arrays(vertices, faces, source, allow_repeated=True)
     if vertex_colors is None:
         colors = np.tile(_BASE_COLOR, (len(vertices), 1))
     else:
