@@ -351,11 +351,11 @@ def test_templates_without_a_mesh_and_odd_files_are_listed_and_the_rest_is_done(
     assert f"{folder / 'ghost_999.fcsv'} has no prepared mesh" in result.err
     assert f"{folder / 'notes.txt'}: skipped, not a landmark file" in result.err
     assert f"{folder / 'pipe.fcsv'}: skipped, not a regular file" in result.err
-    assert sorted(p.name for p in out.glob("*.mrk.json")) == [
+    assert sorted(p.name for p in (out / "mrk").glob("*.mrk.json")) == [
         "synth_000.mrk.json",
         "synth_003.mrk.json",
     ]
-    assert (out / "run.json").exists() and (out / "landmarks_morphologika.txt").exists()
+    assert (out / "run.json").exists() and (out / "tables" / "landmarks_morphologika.txt").exists()
 
 
 def test_templates_that_pair_with_nothing_say_how_ids_are_made(tmp_path, work, truth, fast):
@@ -458,7 +458,7 @@ def test_a_model_trained_with_other_settings_is_warned_about(root, tmp_path, dat
     assert result.code == 0, result.err
     warned = [line for line in result.err.splitlines() if "was trained with" in line]
     assert warned and str(model) in warned[0] and str(small) in warned[0]
-    assert len(list(out.glob("*.mrk.json"))) == 3
+    assert len(list((out / "mrk").glob("*.mrk.json"))) == 3
 
 
 # -- configs ------------------------------------------------------------------------------
@@ -641,13 +641,16 @@ def test_disk_full_in_landmark_leaves_no_partial_table_and_resumes(
     result = landmark(work, data.landmark_dir, out, fast)
     line = error_line(result)
     assert result.code == 2 and calls
-    assert f"{out / 'landmarks.tps'}: the disk is full" in line and "re-run the same" in line
-    assert not (out / "landmarks.tps").exists() and not (out / "run.json").exists()
-    assert not list(out.glob(".landmarks.tps.*"))  # no temporary left behind
+    tps = out / "tables" / "landmarks.tps"
+    assert f"{tps}: the disk is full" in line and "re-run the same" in line
+    assert not tps.exists() and not (out / "run.json").exists()
+    assert not list(tps.parent.glob(".landmarks.tps.*"))  # no temporary left behind
     monkeypatch.undo()
     again = landmark(work, data.landmark_dir, out, fast)
     assert again.code == 0 and "reused from a previous run" in again.out
-    assert (out / "run.json").exists() and len(list(out.glob("*.fcsv"))) == len(data.names)
+    assert (out / "run.json").exists() and len(list((out / "fcsv").glob("*.fcsv"))) == len(
+        data.names
+    )
 
 
 def test_disk_full_in_prepare_names_the_file_and_resumes(tmp_path, data, monkeypatch):
@@ -686,7 +689,7 @@ def test_interrupted_landmark_exits_130_without_a_summary(tmp_path, work, data, 
     out = tmp_path / "out"
     result = landmark(work, data.landmark_dir, out, fast)
     assert result.code == 130 and "re-run the same command to resume" in result.err
-    assert not (out / "run.json").exists() and not (out / "landmarks.csv").exists()
+    assert not (out / "run.json").exists() and not (out / "tables" / "landmarks.csv").exists()
 
 
 def test_specimen_id_with_spaces_in_an_old_work_folder_is_refused_before_any_work(

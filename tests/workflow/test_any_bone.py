@@ -136,7 +136,7 @@ def test_too_small_mesh_fails_in_prepare_and_landmark_goes_on(tmp_path, specimen
     assert "tiny.ply" in message and "only 42 vertices" in message and "\n" not in message
     result = landmark_workdir(tmp_path / "work", landmarks, tmp_path / "out", config=FAST_LANDMARKS)
     assert set(result.targets) == {s.name for s in specimens}
-    assert (tmp_path / "out" / f"{specimens[1].name}.mrk.json").exists()
+    assert (tmp_path / "out" / "mrk" / f"{specimens[1].name}.mrk.json").exists()
 
 
 @pytest.fixture(scope="module")

@@ -90,15 +90,16 @@ def test_landmarks_land_near_truth_and_outputs_open(dataset, prepared, model, tm
     assert result.n_specimens == N_SPECIMENS
     assert result.mean_mm < TOLERANCE_RMSE_MM, result.per_landmark_mm
     for name in dataset.names:
-        markups = json.loads((out / f"{name}.mrk.json").read_text())
+        markups = json.loads((out / "mrk" / f"{name}.mrk.json").read_text())
         jsonschema.validate(markups, SCHEMA)
-        fcsv = read_fcsv(out / f"{name}.fcsv")
+        fcsv = read_fcsv(out / "fcsv" / f"{name}.fcsv")
         np.testing.assert_allclose(fcsv.points, predictions[name].points, atol=1e-9)
         assert fcsv.labels == truth[name].labels
-    table = read_landmark_csv(out / "landmarks.csv")
+    tables = out / "tables"
+    table = read_landmark_csv(tables / "landmarks.csv")
     assert sorted(table) == sorted(dataset.names)
-    assert sorted(read_tps(out / "landmarks.tps")) == sorted(dataset.names)
-    assert sorted(read_morphologika(out / "landmarks_morphologika.txt")) == sorted(dataset.names)
+    assert sorted(read_tps(tables / "landmarks.tps")) == sorted(dataset.names)
+    assert sorted(read_morphologika(tables / "landmarks_morphologika.txt")) == sorted(dataset.names)
     run = json.loads((out / "run.json").read_text())
     assert run["config"]["zoomout_to"] == 60
     assert (out / "figures" / "correspondence.png").stat().st_size > 10_000
@@ -110,7 +111,7 @@ def test_landmarks_are_in_each_mesh_frame(dataset, prepared, tmp_path):
     landmark_workdir(prepared, dataset.landmark_dir, out, config=FAST_LANDMARKS)
     for name in dataset.names[:2]:
         mesh = read_mesh(dataset.mesh_dir / f"{name}_Model.ply")
-        points = read_landmarks(out / f"{name}.mrk.json").points
+        points = read_landmarks(out / "mrk" / f"{name}.mrk.json").points
         nearest = np.min(np.linalg.norm(points[:, None] - mesh.vertices[None], axis=2), axis=1)
         assert nearest.max() < 0.5  # mm; mean edge length of these meshes is about 0.3 mm
 
@@ -164,7 +165,7 @@ def test_cli_full_cycle_and_clear_errors(dataset, prepared, tmp_path, capsys):
     )
     assert code == 0
     assert "outputs:" in capsys.readouterr().out
-    assert sorted(p.name for p in out.glob("*.mrk.json")) == [
+    assert sorted(p.name for p in (out / "mrk").glob("*.mrk.json")) == [
         f"{n}.mrk.json" for n in dataset.names[:2]
     ]
     code = main(
@@ -246,7 +247,7 @@ def test_cli_run_and_correspond(dataset, prepared, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert code == 0, printed
     assert "report:" in printed
-    assert len(list(out.glob("*.mrk.json"))) == N_SPECIMENS
+    assert len(list((out / "mrk").glob("*.mrk.json"))) == N_SPECIMENS
     assert (out / "report" / "report.html").exists()
     maps = tmp_path / "maps"
     code = main(

@@ -70,7 +70,7 @@ def test_executors_return_every_result_once(executor):
 
 
 def _landmarks(out):
-    return read_landmark_csv(out / "landmarks.csv")
+    return read_landmark_csv(out / "tables" / "landmarks.csv")
 
 
 def test_prepare_and_landmark_are_identical_on_every_executor(dataset, work, tmp_path):

@@ -150,13 +150,15 @@ def test_fixed_landmarks_come_first_and_cli_runs(work, tmp_path):
                  data.names[0], "--out", str(out), "--points", "0"]) == 2  # fmt: skip
 
     # TPS for geomorph: every specimen, fixed landmarks first, then the semilandmarks.
-    tps = read_tps(out / "tps" / "landmarks.tps")
+    tps = read_tps(out / "tables" / "landmarks.tps")
     assert sorted(tps) == sorted(data.names)
     np.testing.assert_allclose(tps[data.names[1]].points, merged.points)
-    sliders = (out / "tps" / "surface_sliders.txt").read_text().split()
+    sliders = (out / "tables" / "surface_sliders.txt").read_text().split()
     assert [int(v) for v in sliders] == list(range(14, 26))  # 1-based, after 13 fixed
-    assert not (out / "tps" / "curveslide.csv").exists()
+    assert not (out / "tables" / "curveslide.csv").exists()
     assert not list(out.glob("*.mrk.json"))  # SlicerMorph GPA's filter sees only mrk/
+    assert {p.name for p in (out / "mrk").iterdir()} == {f"{n}.mrk.json" for n in data.names}
+    assert not (out / "tps").exists() and not (out / "semilandmarks.csv").exists()
 
 
 def test_curve_sliders_and_resampling():
@@ -215,19 +217,19 @@ def test_curve_points_give_curveslide_rows(work, tmp_path):
         n_pictures=1,
     )
     assert summary.kind == "curve"
-    rows = (out / "tps" / "curveslide.csv").read_text().splitlines()
+    rows = (out / "tables" / "curveslide.csv").read_text().splitlines()
     assert rows[0] == "before,slider,after"
     table = np.array([[int(v) for v in row.split(",")] for row in rows[1:]])
     # 13 fixed landmarks, then 9 curve points 14..22; the two ends do not slide.
     np.testing.assert_array_equal(table[:, 1], np.arange(15, 22))
     np.testing.assert_array_equal(table[:, 0] + 1, table[:, 1])
     np.testing.assert_array_equal(table[:, 2] - 1, table[:, 1])
-    tps = read_tps(out / "tps" / "landmarks.tps")
+    tps = read_tps(out / "tables" / "landmarks.tps")
     assert all(len(v) == 13 + 9 for v in tps.values())
     on_reference = tps[reference].points[13:]
     np.testing.assert_allclose(on_reference[0], control[0], atol=1e-9)
     np.testing.assert_allclose(on_reference[-1], control[-1], atol=1e-9)
-    assert not (out / "tps" / "surface_sliders.txt").exists()
+    assert not (out / "tables" / "surface_sliders.txt").exists()
 
 
 def test_several_references_combine_with_a_spread(work, tmp_path):
@@ -241,7 +243,7 @@ def test_several_references_combine_with_a_spread(work, tmp_path):
     spread = np.array(index["spread_mm"][target], dtype=float)
     assert spread.shape == (25,) and np.isfinite(spread).all() and (spread >= 0).all()
     assert index["spread_mm_median"] is not None
-    columns = read_landmark_csv_columns(out / "semilandmarks.csv")
+    columns = read_landmark_csv_columns(out / "tables" / "semilandmarks.csv")
     assert columns["spread_mm"].shape == (3, 25)
     # The combined point is on the target's surface.
     from morphvq.workflow.workdir import WorkDir

@@ -46,6 +46,9 @@ def run_demo(
     """Generate specimens, prepare, train, landmark leave-one-out, evaluate; return the report.
 
     The shape space of the learned predictions goes to ``report/shape_space/index.html``.
+    The predictions are landmark output folders (:mod:`morphvq.workflow.layout`):
+    ``landmarks/`` (learned) and ``landmarks_wks/`` (baseline), each with ``mrk/<id>.mrk.json``,
+    ``fcsv/<id>.fcsv`` and ``tables/``.
 
     Both the trained model and the untrained WKS baseline landmark every specimen from all the
     others, and the report compares the two against the generator's exact landmarks.

@@ -16,12 +16,11 @@ from ..io.landmark_tables import read_landmark_csv_columns
 from ..io.landmarks import LandmarkSet, read_landmarks
 from ..io.meshes import read_mesh
 from ..io.specimens import find_meshes
+from .layout import PREDICTIONS_CSV, OutputLayout, prediction_files
 
 __all__ = ["EvaluationSummary", "evaluate_folder", "load_predictions", "PREDICTIONS_CSV"]
 
 logger = logging.getLogger(__name__)
-
-PREDICTIONS_CSV = "landmarks.csv"
 
 
 @dataclass(frozen=True)
@@ -33,22 +32,22 @@ class EvaluationSummary:
 def load_predictions(out_dir: str | Path) -> dict[str, LandmarkSet]:
     """Predicted landmarks of a ``morphvq landmark`` output folder, keyed by specimen id.
 
-    The folder holds each specimen twice (``.mrk.json`` and ``.fcsv``); the markups JSON is
-    read, and a folder of only ``.fcsv`` files (another tool's) works too.
+    The folder holds each specimen twice, ``mrk/<id>.mrk.json`` and ``fcsv/<id>.fcsv``
+    (:mod:`morphvq.workflow.layout`); the markups JSON is read (``fcsv/`` when there is no
+    ``mrk/``). A ``morphvq semilandmarks`` folder (``mrk/``) works the same way. Older morphvq
+    versions wrote ``<id>.mrk.json`` flat into the folder, and those are read too; a plain
+    folder of ``.fcsv``/``.mrk.json`` files (another tool's, e.g. MALPACA's) is read with the
+    usual specimen-id rules (:func:`~morphvq.evaluation.loading.load_landmark_folder`).
     """
-    out_dir = Path(out_dir)
-    files = sorted(out_dir.glob("*.mrk.json"))
-    if not files:
+    files = prediction_files(out_dir)
+    if files is None:
         return load_landmark_folder(out_dir)
-    return {
-        p.name[: -len(".mrk.json")]: read_landmarks(p, name=p.name[: -len(".mrk.json")])
-        for p in files
-    }
+    return {sid: read_landmarks(path, name=sid) for sid, path in files.items()}
 
 
 def _uncertainty(out_dir: Path) -> tuple[dict, dict]:
-    table = out_dir / PREDICTIONS_CSV
-    if not table.exists():
+    table = OutputLayout(out_dir).find_table(PREDICTIONS_CSV)
+    if table is None:
         return {}, {}
     from ..io.landmark_tables import read_landmark_csv
 
@@ -83,6 +82,8 @@ def evaluate_folder(
     when the landmark step left one in ``out_dir/figures``. With ``shape_space`` and at least
     3 predicted specimens, the shape space of the predictions (GPA + PCA, `shape_space_folder`)
     goes into ``report_dir/shape_space/``, linked from the report and its PC scatter shown.
+    Predictions are read with `load_predictions`; uncertainty and flags come from
+    ``out_dir/tables/landmarks.csv`` (``out_dir/landmarks.csv`` in an older flat folder).
     """
     out_dir, report_dir = Path(out_dir), Path(report_dir)
     truth = load_landmark_folder(truth_dir)
@@ -143,7 +144,7 @@ def evaluate_folder(
                 )
         else:
             logger.warning("no mesh for %s in %s: overlay picture skipped", specimen, mesh_dir)
-    correspondence = out_dir / "figures" / "correspondence.png"
+    correspondence = OutputLayout(out_dir).correspondence_figure
     if correspondence.exists():
         pictures["Colour transferred through the map (paper figure 3)"] = correspondence
     pictures.update(extra_pictures or {})

@@ -3,15 +3,31 @@
 Templates that are also targets are landmarked from all the *other* templates
 (leave-one-out), so their predictions can be checked against their own ground truth.
 
+Output folder (``OUT``; the names live in :mod:`morphvq.workflow.layout`), one subfolder
+per format so that SlicerMorph's GPA module, pointed at ``OUT/mrk/``, sees only landmark
+files:
+
+- ``mrk/<id>.mrk.json`` and ``fcsv/<id>.fcsv``: each target's landmarks, in the templates'
+  coordinate system, with their labels and descriptions (open in 3D Slicer);
+- ``tables/landmarks.csv`` (long table with ``uncertainty_mm`` and ``flagged``),
+  ``tables/landmarks.tps`` and ``tables/landmarks_morphologika.txt`` (geomorph);
+- on top: ``run.json`` (settings, timings), ``flags.json``, ``estimates.npz`` (every
+  template's estimate), ``figures/`` and ``targets/<id>.npz`` (per-target results, resume).
+
 Streaming: the templates are fitted once and sent to each worker once; a worker loads one
 target (operators, mesh, descriptors), landmarks it and writes ``OUT/targets/<id>.npz`` plus
-the target's ``.mrk.json``/``.fcsv`` at once. A re-run skips targets already written with
-the same settings, templates and inputs (resume). The combined tables (CSV, TPS,
-Morphologika, flags, run.json) and the outlier flags that compare targets are rebuilt from
-the per-target files at the end. Memory is therefore what one target and the templates need,
-plus ``(targets x landmarks)`` numbers for the final tables.
+the target's ``mrk/``/``fcsv/`` files at once, each atomically. A re-run skips targets
+already written with the same settings, templates and inputs (resume), rewriting a skipped
+target's ``mrk/``/``fcsv/`` file from its ``targets/`` result if it is missing. The combined
+tables, flags, estimates and run.json, and the outlier flags that compare targets, are rebuilt
+from the per-target files at the end. Memory is therefore what one target and the templates
+need, plus ``(targets x landmarks)`` numbers for the final tables.
 
-Why one module of about 540 lines: the landmark command: the per-target task and the final pass that rebuilds the tables from its files.
+Older versions wrote every file flat into ``OUT``. A re-run into such a folder moves the old
+files into the subfolders first (`~morphvq.workflow.layout.move_flat_layout`) and then
+resumes as usual: the ``targets/`` results did not move, so nothing is recomputed.
+
+Why one module of about 580 lines: the landmark command: the per-target task and the final pass that rebuilds the tables from its files.
 """
 
 from __future__ import annotations
@@ -37,11 +53,12 @@ from ..matching.combine import flag_outliers, suspicious_template_landmarks
 from ..matching.estimator import LandmarkTransfer
 from ..matching.specimen import Specimen
 from .descriptors import DescriptorSource
-from .evaluate import PREDICTIONS_CSV
+from .layout import TARGETS_DIR, OutputLayout, move_flat_layout
 from .templates import check_templates_on_meshes, load_templates
 from .workdir import WorkDir
 
 __all__ = [
+    "TARGETS_DIR",
     "LandmarkJob",
     "LandmarkSummary",
     "check_templates_on_meshes",
@@ -67,7 +84,6 @@ class LandmarkSummary:
     reused: tuple[str, ...] = ()  # targets whose results a previous run had written
 
 
-TARGETS_DIR = "targets"
 _RESULT_VERSION = 1
 
 
@@ -116,7 +132,17 @@ def _target_key(job: LandmarkJob, cache_key: str, exclude: int | None) -> str:
 
 
 def _result_path(out_dir: str | Path, specimen: str) -> Path:
-    return Path(out_dir) / TARGETS_DIR / f"{specimen}.npz"
+    return OutputLayout(Path(out_dir)).target_result(specimen)
+
+
+def _write_landmark_files(job: LandmarkJob, specimen: str, points: np.ndarray) -> None:
+    """The target's ``mrk/`` and ``fcsv/`` files (each written atomically)."""
+    layout = OutputLayout(Path(job.out_dir))
+    landmarks = LandmarkSet(
+        points, job.labels, job.descriptions, coordinate_system=job.output_frame, name=specimen
+    )
+    write_mrk_json(layout.mrk(specimen), landmarks)
+    write_fcsv(layout.fcsv(specimen), landmarks)
 
 
 def _read_result(path: Path, key: str | None = None) -> dict | None:
@@ -143,6 +169,9 @@ def landmark_target(job: LandmarkJob, specimen: str) -> TargetOutcome:
     path = _result_path(job.out_dir, specimen)
     stored = _read_result(path, key)
     if stored is not None:
+        layout = OutputLayout(Path(job.out_dir))
+        if not (layout.mrk(specimen).is_file() and layout.fcsv(specimen).is_file()):
+            _write_landmark_files(job, specimen, stored["points"])
         return TargetOutcome(
             specimen,
             True,
@@ -162,9 +191,7 @@ def landmark_target(job: LandmarkJob, specimen: str) -> TargetOutcome:
         coordinate_system=job.mesh_frame,
         name=specimen,
     ).to_frame(job.output_frame)
-    out_dir = Path(job.out_dir)
-    write_mrk_json(out_dir / f"{specimen}.mrk.json", points)
-    write_fcsv(out_dir / f"{specimen}.fcsv", points)
+    _write_landmark_files(job, specimen, points.points)
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as handle:
             np.savez_compressed(
@@ -311,6 +338,8 @@ def _landmark_locked(
 ) -> LandmarkSummary:
     template_ids = tuple(templates)
     reference = templates[template_ids[0]]
+    layout = OutputLayout(out_dir)
+    move_flat_layout(out_dir)  # an older version's flat OUT: into the subfolders, then resume
     needed = max(config.n_fmap_basis, config.zoomout_to)
     too_small = _too_small(work, sorted(set(template_ids) | set(target_ids)), templates, needed)
     skipped = {sid: "too few eigenpairs for the landmark settings" for sid in too_small}
@@ -419,7 +448,7 @@ def _landmark_locked(
             "landmark disagrees with the consensus on most targets (check its annotation)"
         ),
     }
-    write_text_atomic(out_dir / "flags.json", json.dumps(flags, indent=1) + "\n")
+    write_text_atomic(layout.flags_json, json.dumps(flags, indent=1) + "\n")
     _correspondence_picture(out_dir, work, source, estimator, template_ids, target_ids, meshes)
     timings["write_seconds"] = time.perf_counter() - t0
     timings["total_seconds"] = time.perf_counter() - started
@@ -442,7 +471,7 @@ def _landmark_locked(
         "mirrored_maps": int(sum(o.n_mirrored for o in outcomes.values())),
         "timings": timings,
     }
-    write_text_atomic(out_dir / "run.json", json.dumps(run, indent=1) + "\n")
+    write_text_atomic(layout.run_json, json.dumps(run, indent=1) + "\n")
     logger.info(
         "landmarked %d targets from %d templates in %.1f s",
         len(target_ids),
@@ -471,7 +500,8 @@ def _final_pass(out_dir: Path, target_ids, job: LandmarkJob, config: LandmarkCon
     points = np.empty((n, n_landmarks, 3))
     spread = np.empty((n, n_landmarks))
     template_flags = np.zeros((n, n_templates, n_landmarks), dtype=bool)
-    with atomic_path(out_dir / "estimates.npz", suffix=".npz") as tmp:
+    layout = OutputLayout(out_dir)
+    with atomic_path(layout.estimates, suffix=".npz") as tmp:
         estimates = np.lib.format.open_memmap(
             tmp.with_suffix(".estimates.npy"),
             mode="w+",
@@ -510,12 +540,12 @@ def _final_pass(out_dir: Path, target_ids, job: LandmarkJob, config: LandmarkCon
         for i, sid in enumerate(target_ids)
     }
     write_landmark_csv(
-        out_dir / PREDICTIONS_CSV,
+        layout.predictions_csv,
         results,
         extra_columns={"uncertainty_mm": spread, "flagged": outliers.landmark},
     )
-    write_tps(out_dir / "landmarks.tps", results)
-    write_morphologika(out_dir / "landmarks_morphologika.txt", results)
+    write_tps(layout.tps, results)
+    write_morphologika(layout.morphologika, results)
     return {
         "landmark_flags": outliers.landmark,
         "specimen_flags": outliers.specimen,
@@ -537,7 +567,7 @@ def _correspondence_picture(out_dir, work, source, estimator, template_ids, targ
     target_side = matcher.shape(operators, source.get(target, operators), estimator.random_state)
     _, p2p = matcher.dense_map(estimator.sides_[0].spectral, target_side)
     return correspondence_figure(
-        out_dir / "figures" / "correspondence.png",
+        OutputLayout(out_dir).correspondence_figure,
         meshes[template].vertices,
         meshes[template].faces,
         mesh.vertices,

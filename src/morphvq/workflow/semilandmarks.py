@@ -4,6 +4,10 @@ Sparse landmarks miss the shape between them; evenly spaced points on the refere
 carried through the same functional maps that place the landmarks, give every specimen the
 same dense set in correspondence (written with description ``"Semi"``, as Slicer marks
 semilandmarks), ready for GPA or geomorph's sliding.
+
+The output folder uses the ``mrk/`` and ``tables/`` names of a ``morphvq landmark`` folder
+(:mod:`morphvq.workflow.layout`), so the same readers (``evaluate``, ``shape-space``, SlicerMorph
+GPA on ``mrk/``) work on both.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from ..matching.surface import MeshSurface
 from .correspond import matcher_from_config
 from .descriptors import DescriptorSource
 from .evaluate import load_predictions
+from .layout import MRK_DIR, TPS_TABLE, OutputLayout
 from .workdir import WorkDir
 
 __all__ = [
@@ -343,11 +348,18 @@ def semilandmark_workdir(
     - ``mrk/<id>.mrk.json`` per specimen (references included): the fixed landmarks of
       ``fixed_dir`` first when given, then ``S1``..``SN`` with description ``"Semi"``
       (the folder SlicerMorph GPA reads);
-    - ``tps/landmarks.tps`` (all specimens, ``ID=`` lines) and either ``tps/curveslide.csv``
-      (``before,slider,after`` for geomorph's ``gpagen(curves=)``) or
-      ``tps/surface_sliders.txt`` (the 1-based semilandmark indices for ``surfaces=``);
-    - ``semilandmarks.csv`` (one row per specimen and point, ``spread_mm`` column),
-      ``semilandmarks.json`` (settings, per-point spread) and ``index.html`` with pictures.
+    - ``tables/landmarks.tps`` (all specimens, ``ID=`` lines) and either
+      ``tables/curveslide.csv`` (``before,slider,after`` for geomorph's ``gpagen(curves=)``)
+      or ``tables/surface_sliders.txt`` (the 1-based semilandmark indices for ``surfaces=``);
+      ``tables/semilandmarks.csv`` (one row per specimen and point, ``spread_mm`` column);
+    - on top: ``semilandmarks.json`` (settings, per-point spread), ``index.html`` and
+      ``figures/``.
+
+    The fixed landmarks of ``fixed_dir`` are read with
+    `~morphvq.workflow.evaluate.load_predictions`: a ``morphvq landmark`` output folder (its
+    ``mrk/``, or an older flat one), or any folder of landmark files. Files an older version
+    wrote in ``OUT`` (``tps/``, ``semilandmarks.csv`` on top) are removed, as is the slider
+    file of the other kind, so no stale table is left beside the new ones.
 
     Raises
     ------
@@ -462,7 +474,7 @@ def semilandmark_workdir(
         "files": {key: str(path.relative_to(out_dir)) for key, path in files.items()},
         "config": config_to_dict(config),
     }
-    write_text_atomic(out_dir / "semilandmarks.json", json.dumps(index, indent=1) + "\n")
+    write_text_atomic(out_dir / SEMILANDMARKS_JSON, json.dumps(index, indent=1) + "\n")
 
     report = _write_report(
         out_dir,
@@ -508,33 +520,61 @@ def _write_outputs(
     points: ReferencePoints,
     n_fixed: int,
 ) -> dict[str, Path]:
-    """The per-format subfolders: ``mrk/``, ``tps/``, plus ``semilandmarks.csv``."""
+    """The per-format subfolders: ``mrk/`` and ``tables/`` (see `semilandmark_workdir`)."""
     from ..io.landmark_tables import write_landmark_csv, write_tps
 
-    mrk = ensure_writable_folder(out_dir / "mrk", "landmark folder")
-    tps = ensure_writable_folder(out_dir / "tps", "TPS folder")
+    layout = OutputLayout(out_dir)
+    mrk = ensure_writable_folder(layout.mrk_dir, "landmark folder")
+    ensure_writable_folder(layout.tables_dir, "tables folder")
     for specimen, landmarks in sets.items():
-        write_mrk_json(mrk / f"{specimen}.mrk.json", landmarks)
-    files = {"mrk": mrk, "tps": write_tps(tps / "landmarks.tps", sets)}
+        write_mrk_json(layout.mrk(specimen), landmarks)
+    files = {"mrk": mrk, "tps": write_tps(layout.tps, sets)}
     n_points = len(points.positions)
     if points.kind == "curve":
         rows = curve_sliders(n_fixed, n_points, closed=points.closed)
         text = "before,slider,after\n" + "".join(f"{a},{b},{c}\n" for a, b, c in rows)
-        files["curveslide"] = write_text_atomic(tps / "curveslide.csv", text)
+        files["curveslide"] = write_text_atomic(layout.table(CURVESLIDE_CSV), text)
     else:
         text = "".join(f"{n_fixed + 1 + i}\n" for i in range(n_points))
-        files["surface_sliders"] = write_text_atomic(tps / "surface_sliders.txt", text)
+        files["surface_sliders"] = write_text_atomic(layout.table(SURFACE_SLIDERS_TXT), text)
     column = np.stack([np.concatenate([np.full(n_fixed, np.nan), spread[s]]) for s in sets], axis=0)
     files["csv"] = write_landmark_csv(
-        out_dir / "semilandmarks.csv", sets, extra_columns={"spread_mm": column}
+        layout.table(SEMILANDMARKS_CSV), sets, extra_columns={"spread_mm": column}
     )
+    _remove_stale(layout, points.kind)
     return files
+
+
+CURVESLIDE_CSV = "curveslide.csv"
+SURFACE_SLIDERS_TXT = "surface_sliders.txt"
+SEMILANDMARKS_CSV = "semilandmarks.csv"
+SEMILANDMARKS_JSON = "semilandmarks.json"
+_OLD_TABLE_DIR = "tps"  # where versions before the shared layout wrote the TPS and sliders
+
+
+def _remove_stale(layout: OutputLayout, kind: str) -> None:
+    """Tables an earlier run left that this one replaced: the older layout's ``tps/`` files
+    and ``semilandmarks.csv`` on top (only in a folder with ``semilandmarks.json``, i.e. one
+    this command wrote), and the slider file of the other kind."""
+    old = layout.root / _OLD_TABLE_DIR
+    ours = (layout.root / SEMILANDMARKS_JSON).is_file()
+    stale = [layout.table(SURFACE_SLIDERS_TXT if kind == "curve" else CURVESLIDE_CSV)]
+    if ours:
+        stale += [old / n for n in (TPS_TABLE, CURVESLIDE_CSV, SURFACE_SLIDERS_TXT)]
+        stale.append(layout.root / SEMILANDMARKS_CSV)
+    for path in stale:
+        if path.is_file():
+            path.unlink()
+            logger.info("%s: removed (replaced by %s/)", path, layout.tables_dir.name)
+    if ours and old.is_dir() and not any(old.iterdir()):
+        old.rmdir()
 
 
 def _write_report(out_dir, shown, *, references, n_specimens, kind, files, median_spread) -> Path:
     """``index.html``: the points on the references and a sample of specimens, by spread."""
     from ..visualisation.semilandmarks import semilandmark_figure
 
+    layout = OutputLayout(out_dir)
     finite = [v[2][np.isfinite(v[2])] for v in shown.values()]
     finite = np.concatenate(finite) if finite else np.empty(0)
     vmax = float(np.percentile(finite, 95)) if finite.size else None
@@ -575,8 +615,9 @@ def _write_report(out_dir, shown, *, references, n_specimens, kind, files, media
         "<h1>Semilandmarks</h1>",
         f"<p>{n_specimens} specimens, {kind} semilandmarks from reference(s) "
         f"{html.escape(', '.join(references))}; {spread_text}. Files: {links}. "
-        "SlicerMorph GPA: open the <code>mrk/</code> folder; geomorph: "
-        "<code>readland.tps('tps/landmarks.tps', specID = 'ID')</code>.</p>",
+        f"SlicerMorph GPA: open the <code>{MRK_DIR}/</code> folder; geomorph: "
+        f"<code>readland.tps('{html.escape(layout.tps.relative_to(out_dir).as_posix())}', "
+        "specID = 'ID')</code>.</p>",
     ]
     for src, caption in figures:
         parts.append(

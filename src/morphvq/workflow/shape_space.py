@@ -204,7 +204,9 @@ def shape_space_folder(
 ) -> ShapeSpaceSummary:
     """Shape space of the landmarks in a ``morphvq landmark`` output folder.
 
-    A ``morphvq semilandmarks`` output folder works too (its ``mrk/`` subfolder is read).
+    The landmarks are read as `~morphvq.workflow.evaluate.load_predictions` reads them: the
+    ``mrk/`` subfolder (a ``morphvq semilandmarks`` output folder has one too), else the flat
+    ``.mrk.json`` files of an older output folder, else any plain folder of landmark files.
 
     Raises
     ------
@@ -215,10 +217,7 @@ def shape_space_folder(
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise LandmarkError(f"{out_dir}: no such folder of landmark files")
-    folder = out_dir
-    if not any(out_dir.glob("*.mrk.json")) and (out_dir / "mrk").is_dir():
-        folder = out_dir / "mrk"  # a `morphvq semilandmarks` output folder
-    sets = load_predictions(folder)
+    sets = load_predictions(out_dir)
     if not sets:
         raise LandmarkError(f"{out_dir}: no .mrk.json or .fcsv landmark files found")
     return shape_space_sets(
