@@ -125,8 +125,9 @@ def _case(n: int, cluster: str | None, log: Path) -> dict:
 
 def _identical(a: Path, b: Path) -> bool:
     from morphvq.io.landmark_tables import read_landmark_csv
+    from morphvq.workflow.layout import PREDICTIONS_CSV, OutputLayout
 
-    left, right = read_landmark_csv(a / "landmarks.csv"), read_landmark_csv(b / "landmarks.csv")
+    left, right = (read_landmark_csv(OutputLayout(d).table(PREDICTIONS_CSV)) for d in (a, b))
     return left.keys() == right.keys() and all(
         (left[k].points == right[k].points).all() for k in left
     )

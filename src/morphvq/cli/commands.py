@@ -274,7 +274,10 @@ def _print_landmark_summary(summary) -> None:
         _say(
             f"  SUSPICIOUS template {sid}: landmarks {', '.join(labels)} disagree with the consensus"
         )
-    _say(f"outputs: {summary.out_dir} (<id>.mrk.json, <id>.fcsv, landmarks.csv, .tps, flags.json)")
+    _say(
+        f"outputs: {summary.out_dir} (mrk/<id>.mrk.json, fcsv/<id>.fcsv, tables/landmarks.csv, "
+        ".tps and _morphologika.txt, flags.json, run.json)"
+    )
     _result(
         out_dir=summary.out_dir,
         targets=list(summary.targets),
@@ -368,7 +371,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"demo finished in {summary.seconds / 60:.1f} min: mean RMSE {summary.mean_rmse_mm:.4f} mm "
         f"(untrained WKS baseline {summary.baseline_mean_rmse_mm:.4f} mm)"
     )
-    _say(f"landmarks: {summary.out_dir / 'landmarks'}")
+    _say(f"landmarks: {summary.out_dir / 'landmarks' / 'mrk'}")
     _say(f"model: {summary.model_path}")
     _say(f"report: {summary.report_html}")
     _result(

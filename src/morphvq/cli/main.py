@@ -215,7 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="compare landmarks with ground truth; write a report")
     p.add_argument(
-        "out_dir", type=Path, help="folder of predicted landmark files (`morphvq landmark --out`)"
+        "out_dir",
+        type=Path,
+        help="a `morphvq landmark --out` folder (its mrk/), or any folder of landmark files",
     )
     p.add_argument("--truth", type=Path, required=True, help="folder of ground-truth landmarks")
     p.add_argument("--compare", type=Path, default=None, help="another method's landmark folder")

@@ -17,7 +17,11 @@ def add_shape_space_parser(sub) -> argparse.ArgumentParser:
         "shape-space",
         help="GPA + PCA of a landmark folder: PC scores, sizes, outliers, pictures (R-readable CSV)",
     )
-    p.add_argument("out_dir", type=Path, help="folder of landmark files (`morphvq landmark --out`)")
+    p.add_argument(
+        "out_dir",
+        type=Path,
+        help="a `morphvq landmark --out` folder (its mrk/), or any folder of landmark files",
+    )
     p.add_argument("--report", type=Path, required=True, help="folder for tables and pictures")
     p.add_argument("--components", type=int, default=None, help="keep this many PCs (default: all)")
     p.add_argument(
@@ -46,7 +50,9 @@ def _add_semilandmarks_parser(sub) -> argparse.ArgumentParser:
         help="specimen id(s): points are sampled on the first; several combine like templates "
         "(robust per-point median, with a per-point spread)",
     )
-    p.add_argument("--out", type=Path, required=True, help="output folder (mrk/, tps/, index.html)")
+    p.add_argument(
+        "--out", type=Path, required=True, help="output folder (mrk/, tables/, index.html)"
+    )
     p.add_argument(
         "--points",
         type=int,
@@ -106,7 +112,7 @@ def cmd_semilandmarks(args: argparse.Namespace) -> int:
         f"{len(summary.reference_vertices)} semilandmarks on {len(summary.specimens)} specimens "
         f"({summary.seconds_per_specimen:.2f} s per specimen)"
     )
-    _say(f"landmarks: {summary.out_dir / 'mrk'}, {summary.out_dir / 'tps'}")
+    _say(f"landmarks: {summary.out_dir / 'mrk'}, tables: {summary.out_dir / 'tables'}")
     _say(f"report: {summary.report_html}")
     _result(
         out_dir=summary.out_dir,
