@@ -171,6 +171,7 @@ class LandmarkConfig:
     extrinsic_samples: int = 1000  # template samples that steer the non-rigid deformation
     extrinsic_widths: tuple[float, ...] = (0.2, 0.1, 0.05)  # deformation scales, coarse to fine
     rank_by_fit: bool = True  # with extrinsic: rank templates by the deformed fit, not the map
+    extrinsic_transfer: str = "map"  # with extrinsic: "map" (transfer on its images) or "warp"
     n_jobs: int = -1  # worker processes (scikit-learn: -1 all available cores, -2 all but one)
     random_state: int = 0
 
@@ -199,14 +200,14 @@ class LandmarkConfig:
                 "LandmarkConfig.n_templates, preselect and zoomout_samples must be >= 0 (0: all)"
             )
         _check_choice("extrinsic", self.extrinsic, ("auto", "on", "off"))
+        _check_choice("extrinsic_transfer", self.extrinsic_transfer, ("map", "warp"))
         if self.extrinsic_samples < 3:
             raise ConfigError(
                 f"LandmarkConfig.extrinsic_samples must be >= 3, got {self.extrinsic_samples}"
             )
         widths = tuple(self.extrinsic_widths)
         if not widths or not all(
-            isinstance(w, int | float) and not isinstance(w, bool) and 0.0 < w < 1.0
-            for w in widths
+            isinstance(w, int | float) and not isinstance(w, bool) and 0.0 < w < 1.0 for w in widths
         ):
             raise ConfigError(
                 f"LandmarkConfig.extrinsic_widths={self.extrinsic_widths!r}: a non-empty list of "
