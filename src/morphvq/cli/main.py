@@ -123,6 +123,14 @@ def build_parser() -> argparse.ArgumentParser:
             "--descriptors", choices=("wks",), help="untrained baseline descriptors (no model)"
         )
 
+    def templates_option(p) -> None:
+        p.add_argument(
+            "--templates",
+            type=Path,
+            required=True,
+            help="folder of template landmark files (.fcsv, .mrk.json), named like their meshes",
+        )
+
     work_help = "work directory made by `morphvq prepare`"
     vertices_help = (
         f"decimate larger meshes to about this many vertices (default {DEFAULT_TARGET_VERTICES}; "
@@ -169,12 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("work_dir", type=Path, help=work_help)
     model_or_wks(p)
-    p.add_argument(
-        "--templates",
-        type=Path,
-        required=True,
-        help="folder of template landmark files (.fcsv, .mrk.json), named like their meshes",
-    )
+    templates_option(p)
     p.add_argument("--out", type=Path, required=True, help="output folder (created or resumed)")
     p.add_argument("--targets", nargs="*", default=None, help="ids to landmark (default: all)")
     config_option(p, "LandmarkConfig fields")
@@ -234,12 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="prepare, train, landmark and evaluate in one go",
     )
     p.add_argument("mesh_dir", type=Path, help=f"folder of meshes ({' '.join(MESH_FORMATS)})")
-    p.add_argument(
-        "--templates",
-        type=Path,
-        required=True,
-        help="folder of template landmark files (.fcsv, .mrk.json), named like their meshes",
-    )
+    templates_option(p)
     p.add_argument(
         "--out", type=Path, required=True, help="output folder (landmarks, work/, report/)"
     )
