@@ -10,17 +10,20 @@ from scipy.spatial import cKDTree
 
 from morphvq.cli.main import main
 from morphvq.config import LandmarkConfig
+from morphvq.executor import ProcessExecutor, SerialExecutor
 from morphvq.geometry.synthetic import make_specimen, write_synthetic_dataset
 from morphvq.io.landmark_tables import read_landmark_csv_columns, read_tps
 from morphvq.io.landmarks import read_landmarks
 from morphvq.matching.surface import MeshSurface
 from morphvq.workflow.prepare import prepare_folder
 from morphvq.workflow.semilandmarks import (
+    CurvePart,
     carry_points,
     curve_sliders,
     farthest_point_sampling,
     resample_polyline,
     semilandmark_workdir,
+    sliders_for_curves,
     surface_median,
 )
 
@@ -137,6 +140,8 @@ def test_fixed_landmarks_come_first_and_cli_runs(work, tmp_path):
             "12",
             "--fixed",
             str(data.landmark_dir),
+            "--jobs",
+            "1",
             "-q",
         ]
     )
@@ -215,6 +220,7 @@ def test_curve_points_give_curveslide_rows(work, tmp_path):
         fixed_dir=data.landmark_dir,
         config=FAST,
         n_pictures=1,
+        executor=SerialExecutor(),
     )
     assert summary.kind == "curve"
     rows = (out / "tables" / "curveslide.csv").read_text().splitlines()
@@ -235,7 +241,9 @@ def test_curve_points_give_curveslide_rows(work, tmp_path):
 def test_several_references_combine_with_a_spread(work, tmp_path):
     work_dir, data = work
     out = tmp_path / "multi"
-    summary = semilandmark_workdir(work_dir, list(data.names[:2]), out, n_points=25, config=FAST)
+    summary = semilandmark_workdir(
+        work_dir, list(data.names[:2]), out, n_points=25, config=FAST, executor=SerialExecutor()
+    )
     assert summary.references == tuple(data.names[:2])
     index = json.loads((out / "semilandmarks.json").read_text())
     assert index["references"] == list(data.names[:2])
@@ -260,3 +268,169 @@ def test_several_references_combine_with_a_spread(work, tmp_path):
     from morphvq.workflow.shape_space import shape_space_folder
 
     assert shape_space_folder(out, tmp_path / "report").fit.mean.shape == (25, 3)
+
+
+def test_sliders_for_several_curves_stay_within_each_curve():
+    curves = [CurvePart("a", 4), CurvePart("b", 3, closed=True), CurvePart("c", 2)]
+    np.testing.assert_array_equal(
+        sliders_for_curves(2, curves),
+        [[3, 4, 5], [4, 5, 6], [9, 7, 8], [7, 8, 9], [8, 9, 7]],  # "c" has no inner point
+    )
+    np.testing.assert_array_equal(sliders_for_curves(2, curves[:1]), curve_sliders(2, 4))
+
+
+def _results(out):
+    """Every per-specimen result file's modification time, by name."""
+    return {p.name: p.stat().st_mtime_ns for p in sorted((out / "targets").glob("*.npz"))}
+
+
+class _CountingExecutor(SerialExecutor):
+    """A serial executor that records which specimens it was given."""
+
+    def __init__(self):
+        self.items = []
+
+    def map_unordered(self, task, items, shared=None):
+        items = list(items)
+        self.items.extend(items)
+        yield from super().map_unordered(task, items, shared)
+
+
+def test_serial_and_processes_give_identical_semilandmarks(work, tmp_path):
+    work_dir, data = work
+    references = list(data.names[:2])
+    runs = {}
+    for name, executor in (("serial", SerialExecutor()), ("processes", ProcessExecutor(2))):
+        out = tmp_path / name
+        with executor:
+            semilandmark_workdir(
+                work_dir, references, out, n_points=20, config=FAST, n_pictures=1, executor=executor
+            )
+        runs[name] = out
+    serial, processes = runs["serial"], runs["processes"]
+    assert (
+        sorted(_results(serial))
+        == sorted(_results(processes))
+        == sorted(f"{n}.npz" for n in data.names)
+    )
+    for name in data.names:
+        a = read_landmarks(serial / "mrk" / f"{name}.mrk.json").points
+        b = read_landmarks(processes / "mrk" / f"{name}.mrk.json").points
+        assert np.array_equal(a, b), name
+        with np.load(serial / "targets" / f"{name}.npz") as x:
+            with np.load(processes / "targets" / f"{name}.npz") as y:
+                assert np.array_equal(x["points"], y["points"])
+                assert np.array_equal(x["spread"], y["spread"], equal_nan=True)
+    tables = ("landmarks.tps", "semilandmarks.csv")
+    for table in tables:
+        assert (serial / "tables" / table).read_text() == (processes / "tables" / table).read_text()
+    assert json.loads((processes / "semilandmarks.json").read_text())["executor"].startswith(
+        "processes"
+    )
+
+
+def test_a_rerun_resumes_and_recomputes_only_what_is_missing(work, tmp_path):
+    work_dir, data = work
+    out = tmp_path / "resume"
+    references = list(data.names[:2])
+
+    def run():
+        executor = _CountingExecutor()
+        summary = semilandmark_workdir(
+            work_dir, references, out, n_points=15, config=FAST, n_pictures=1, executor=executor
+        )
+        return summary, executor.items
+
+    first, computed = run()
+    assert sorted(computed) == sorted(data.names) and first.reused == ()
+    written = _results(out)
+    tps = (out / "tables" / "landmarks.tps").read_text()
+
+    again, computed = run()
+    assert computed == [] and sorted(again.reused) == sorted(data.names)
+    assert _results(out) == written  # nothing rewritten
+    assert (out / "tables" / "landmarks.tps").read_text() == tps
+    assert json.loads((out / "semilandmarks.json").read_text())["reused_specimens"] == 3
+    assert again.seconds_per_specimen == first.seconds_per_specimen  # from the stored results
+
+    victim = data.names[2]
+    (out / "targets" / f"{victim}.npz").unlink()
+    (out / "mrk" / f"{victim}.mrk.json").unlink()
+    _, computed = run()
+    assert computed == [victim]
+    now = _results(out)
+    assert {k: v for k, v in now.items() if k != f"{victim}.npz"} == {
+        k: v for k, v in written.items() if k != f"{victim}.npz"
+    }
+    assert f"{victim}.npz" in now
+    assert (out / "tables" / "landmarks.tps").read_text() == tps  # the same points again
+    assert (out / "mrk" / f"{victim}.mrk.json").is_file()
+
+    # Other settings (here: another point count) make every stored result stale.
+    counting = _CountingExecutor()
+    semilandmark_workdir(
+        work_dir, references, out, n_points=16, config=FAST, n_pictures=1, executor=counting
+    )
+    assert sorted(counting.items) == sorted(data.names)
+    assert all(len(v) == 16 for v in read_tps(out / "tables" / "landmarks.tps").values())
+
+
+def test_several_curves_concatenate_and_slide_separately(work, tmp_path):
+    from morphvq.workflow.workdir import WorkDir
+
+    work_dir, data = work
+    reference = data.names[0]
+    mesh = WorkDir(work_dir).load().mesh(reference)
+    chosen = farthest_point_sampling(mesh.vertices, 6)
+    first = _write_curve(tmp_path / "first.mrk.json", mesh.vertices[chosen[:3]])
+    second = _write_curve(tmp_path / "second.mrk.json", mesh.vertices[chosen[3:]], "ClosedCurve")
+    out = tmp_path / "two_curves"
+    argv = ["semilandmarks", str(work_dir), "--descriptors", "wks", "--reference", reference,
+            "--out", str(out), "--points", "7", "--curve", str(first), str(second),
+            "--fixed", str(data.landmark_dir), "--jobs", "1", "--pictures", "1", "-q"]  # fmt: skip
+    assert main(argv) == 0
+    n_fixed = 13
+    tps = read_tps(out / "tables" / "landmarks.tps")
+    assert all(len(v) == n_fixed + 2 * 7 for v in tps.values())
+    np.testing.assert_allclose(tps[reference].points[n_fixed], mesh.vertices[chosen[0]], atol=1e-9)
+    np.testing.assert_allclose(
+        tps[reference].points[n_fixed + 7], mesh.vertices[chosen[3]], atol=1e-9
+    )
+    rows = (out / "tables" / "curveslide.csv").read_text().splitlines()
+    assert rows[0] == "before,slider,after"
+    table = np.array([[int(v) for v in row.split(",")] for row in rows[1:]])
+    open_curve = np.arange(n_fixed + 1, n_fixed + 8)  # 14..20, ends fixed
+    closed_curve = np.arange(n_fixed + 8, n_fixed + 15)  # 21..27, every point slides
+    np.testing.assert_array_equal(table[:, 1], [*open_curve[1:-1], *closed_curve])
+    for before, slider, after in table:
+        curve = open_curve if slider in open_curve else closed_curve
+        assert before in curve and after in curve, (before, slider, after)  # never crosses
+    index = json.loads((out / "semilandmarks.json").read_text())
+    assert index["n_points"] == 14 and index["curve_file"] == [str(first), str(second)]
+    assert index["closed_curve"] == [False, True]
+    assert [(c["first"], c["last"]) for c in index["curves"]] == [(1, 7), (8, 14)]
+    labels = read_landmarks(out / "mrk" / f"{data.names[1]}.mrk.json").labels[n_fixed:]
+    assert labels == tuple(f"S{i}" for i in range(1, 15))
+
+
+def test_semilandmarks_cli_takes_jobs_cluster_and_device():
+    from morphvq.cli.main import build_parser
+
+    verb = build_parser()._subparsers._group_actions[0].choices["semilandmarks"]
+    given = {flag for action in verb._actions for flag in action.option_strings}
+    assert {"--jobs", "--cluster", "--device", "--curve"} <= given
+    args = verb.parse_args(["w", "--descriptors", "wks", "--reference", "a", "--out", "o",
+                            "--curve", "x.json", "y.json", "--device", "cpu"])  # fmt: skip
+    assert [str(c) for c in args.curve] == ["x.json", "y.json"] and args.device == "cpu"
+    assert args.jobs == -1 and args.cluster is None
+
+
+def test_the_output_folder_is_locked_while_a_run_writes(work, tmp_path):
+    from morphvq.atomic import folder_lock
+    from morphvq.errors import ConfigError
+
+    work_dir, data = work
+    out = tmp_path / "locked"
+    with folder_lock(out), pytest.raises(ConfigError, match="in use"):
+        semilandmark_workdir(work_dir, data.names[0], out, n_points=5, executor=SerialExecutor())
+    assert not (out / "targets").exists()

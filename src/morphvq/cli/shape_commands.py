@@ -37,6 +37,7 @@ def add_shape_space_parser(sub) -> argparse.ArgumentParser:
 def _add_semilandmarks_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "semilandmarks",
+        scales=True,
         help="evenly spaced points on a reference, carried to every specimen's surface",
     )
     p.add_argument("work_dir", type=Path, help="work directory made by `morphvq prepare`")
@@ -57,14 +58,17 @@ def _add_semilandmarks_parser(sub) -> argparse.ArgumentParser:
         "--points",
         type=int,
         default=None,
-        help="semilandmarks per specimen (default 500; with --curve: resample the curve to this)",
+        help="semilandmarks per specimen (default 500; with --curve: resample each curve to this)",
     )
     p.add_argument(
         "--curve",
         type=Path,
+        nargs="+",
         default=None,
-        help="Slicer curve (.mrk.json Curve/ClosedCurve, or a point list in order) on the first "
-        "reference: curve semilandmarks, written with a geomorph curveslide.csv",
+        metavar="FILE",
+        help="Slicer curve(s) (.mrk.json Curve/ClosedCurve, or point lists in order) on the "
+        "first reference: curve semilandmarks, curve after curve in the order given, written "
+        "with a geomorph curveslide.csv in which each curve slides on its own",
     )
     p.add_argument(
         "--pictures", type=int, default=4, help="specimens drawn in index.html (default 4)"
@@ -85,32 +89,42 @@ def _add_semilandmarks_parser(sub) -> argparse.ArgumentParser:
     p.add_argument(
         "--seed", type=int, default=None, help="random seed (default 0: runs are reproducible)"
     )
+    p.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default=None,
+        help="where the network runs (default auto: CUDA when present)",
+    )
     return p
 
 
 def cmd_semilandmarks(args: argparse.Namespace) -> int:
     from ..config import LandmarkConfig
     from ..workflow.semilandmarks import semilandmark_workdir
-    from .commands import _config
+    from .commands import _config, _executor
 
     config = _config(LandmarkConfig, args.config, random_state=args.seed)
-    summary = semilandmark_workdir(
-        args.work_dir,
-        args.reference,
-        args.out,
-        n_points=args.points,
-        curve=args.curve,
-        n_pictures=args.pictures,
-        model_path=args.model,
-        targets=args.targets,
-        fixed_dir=args.fixed,
-        config=config,
-    )
+    with _executor(args) as executor:
+        summary = semilandmark_workdir(
+            args.work_dir,
+            args.reference,
+            args.out,
+            n_points=args.points,
+            curve=args.curve,
+            n_pictures=args.pictures,
+            model_path=args.model,
+            targets=args.targets,
+            fixed_dir=args.fixed,
+            config=config,
+            device=args.device or "auto",
+            executor=executor,
+        )
     from .commands import _result, _say
 
+    reused = f", {len(summary.reused)} reused from a previous run" if summary.reused else ""
     _say(
         f"{len(summary.reference_vertices)} semilandmarks on {len(summary.specimens)} specimens "
-        f"({summary.seconds_per_specimen:.2f} s per specimen)"
+        f"({summary.seconds_per_specimen:.2f} s per specimen{reused})"
     )
     _say(f"landmarks: {summary.out_dir / 'mrk'}, tables: {summary.out_dir / 'tables'}")
     _say(f"report: {summary.report_html}")
@@ -121,6 +135,7 @@ def cmd_semilandmarks(args: argparse.Namespace) -> int:
         n_points=len(summary.reference_vertices),
         specimens=list(summary.specimens),
         seconds_per_specimen=summary.seconds_per_specimen,
+        reused=list(summary.reused),
     )
     return 0
 
