@@ -224,7 +224,7 @@ def test_jobs_and_cluster_on_every_verb_that_runs_per_specimen_work(capsys):
 
     parser = build_parser()
     verbs = parser._subparsers._group_actions[0].choices
-    for verb in ("prepare", "landmark", "correspond", "run"):
+    for verb in ("prepare", "landmark", "correspond", "semilandmarks", "run"):
         text = verbs[verb].format_help()
         assert "--jobs" in text and "--cluster" in text, verb
     with pytest.raises(SystemExit):
@@ -256,7 +256,7 @@ def test_every_argument_of_every_verb_has_help():
         ("train", {"--config", "--seed", "--device"}),
         ("landmark", {"--config", "--seed", "--device", "--id-pattern", "--jobs", "--cluster"}),
         ("correspond", {"--config", "--seed", "--device", "--jobs", "--cluster"}),
-        ("semilandmarks", {"--config", "--seed"}),
+        ("semilandmarks", {"--config", "--seed", "--device", "--jobs", "--cluster"}),
         ("run", {"--config", "--seed", "--device", "--id-pattern", "--jobs", "--cluster"}),
     ],
 )
