@@ -12,12 +12,20 @@ On the mandibles (test103) and the skulls, with WKS descriptors (no training):
   the closest point on the target, scored leave-one-landmark-out (with all landmarks the warp
   interpolates them exactly).
 
+Points are carried by the correspondence users get (`morphvq.matching.dense`, what
+`correspond` writes): on symmetric bones (skulls) the reference is posed, mirrored back when
+the intrinsic map swaps sides, and deformed onto the target; elsewhere the intrinsic map.
+``--carry intrinsic`` measures the spectral maps alone (as before the symmetric-aware maps).
+
 Run: ``nice -n 19 .venv/bin/python benchmarks/bench_dense.py > benchmarks/logs/dense.log 2>&1``
+(writes results/dense.json and the RESULTS.md section). With ``--only`` or ``--carry
+intrinsic``, only results/dense_<only>_<carry>.json is written, RESULTS.md is left alone.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -30,7 +38,9 @@ from scipy.spatial import cKDTree
 from morphvq.config import LandmarkConfig
 from morphvq.evaluation.loading import load_landmark_folder
 from morphvq.evaluation.metrics import evaluate_sets
+from morphvq.geometry.mesh_check import specimen_size
 from morphvq.io.landmarks import LandmarkSet
+from morphvq.matching.dense import DenseSettings, dense_correspondence
 from morphvq.matching.surface import MeshSurface
 from morphvq.workflow.correspond import matcher_from_config
 from morphvq.workflow.descriptors import DescriptorSource
@@ -54,12 +64,18 @@ def _area(mesh) -> tuple[float, np.ndarray]:
 class Dense:
     """Sides, meshes and maps of one work directory, computed once each."""
 
-    def __init__(self, work_dir: Path, config: LandmarkConfig):
+    def __init__(self, work_dir: Path, config: LandmarkConfig, intrinsic: bool = False):
         self.work = WorkDir(work_dir).load()
         self.source = DescriptorSource(self.work, None)
         self.matcher = matcher_from_config(config)
+        # "intrinsic": no mirror check and no extrinsic step, the spectral maps alone.
+        self.settings = (
+            DenseSettings(symmetry="off", extrinsic="off")
+            if intrinsic
+            else DenseSettings.from_config(config)
+        )
         self.seed = int(config.random_state)
-        self.sides, self.meshes, self.maps = {}, {}, {}
+        self.sides, self.meshes, self.maps, self.mirrors, self.sizes = {}, {}, {}, {}, {}
 
     def side(self, s):
         if s not in self.sides:
@@ -68,18 +84,42 @@ class Dense:
             self.meshes[s] = self.work.mesh(s)
         return self.sides[s]
 
-    def carry(self, a, b, points):
-        sa, sb = self.side(a), self.side(b)
+    def mirror(self, s):
+        if s not in self.mirrors:
+            self.mirrors[s] = self.settings.mirror(self.meshes[s].vertices, self.seed)
+        return self.mirrors[s]
+
+    def size(self, s):
+        if s not in self.sizes:
+            self.sizes[s] = specimen_size(self.meshes[s].vertices, self.meshes[s].faces)
+        return self.sizes[s]
+
+    def correspondence(self, a, b):
+        """What ``correspond`` computes for reference ``a`` and target ``b``."""
         if (a, b) not in self.maps:
-            self.maps[a, b] = self.matcher.fmaps([sa], sb)[0]
-        fmap = self.maps[a, b]
+            sa, sb = self.side(a), self.side(b)
+            fmap = self.matcher.fmaps([sa], sb)[0]
+            ma, mb = self.meshes[a], self.meshes[b]
+            self.maps[a, b] = dense_correspondence(
+                fmap,
+                sa,
+                ma.vertices,
+                sb,
+                mb.vertices,
+                self.size(a),
+                mirror=self.mirror(b),
+                settings=self.settings,
+            )
+        return self.maps[a, b]
+
+    def carry(self, a, b, points):
+        dense = self.correspondence(a, b)
         ma, mb = self.meshes[a], self.meshes[b]
-        images = lambda rows: self.matcher.images(fmap, sa, sb, rows)  # noqa: E731
-        return carry_points(ma.vertices, points, images, mb.vertices, mb.faces)
+        return carry_points(ma.vertices, points, dense.images, mb.vertices, mb.faces)
 
 
-def _evaluate(name, work_dir, truth_dir, n_targets, n_triples, n_points, rng) -> dict:
-    dense = Dense(work_dir, LandmarkConfig())
+def _evaluate(name, work_dir, truth_dir, n_targets, n_triples, n_points, rng, intrinsic) -> dict:
+    dense = Dense(work_dir, LandmarkConfig(), intrinsic=intrinsic)
     truth = load_landmark_folder(truth_dir)
     ids = [s for s in dense.work.specimen_ids() if s in truth]
     reference, targets = ids[0], ids[1 : 1 + n_targets]
@@ -119,7 +159,12 @@ def _evaluate(name, work_dir, truth_dir, n_targets, n_triples, n_points, rng) ->
             )
             warped[j] = warp(ref_lm.points[j : j + 1])[0]
         tps_sets[t] = LandmarkSet(surface.project(warped)[0], ref_lm.labels, name=t)
-        print(f"[{name}] {t}: {per_target_s[-1]:.2f} s, coverage {coverage[-1]:.3f}", flush=True)
+        flags = dense.correspondence(reference, t)
+        print(
+            f"[{name}] {t}: {per_target_s[-1]:.2f} s, coverage {coverage[-1]:.3f}, "
+            f"symmetric {flags.symmetric}, mirrored {flags.mirrored}, refined {flags.refined}",
+            flush=True,
+        )
     via_dense = evaluate_sets(dense_sets, truth_sets, method="dense maps")
     tps = evaluate_sets(tps_sets, truth_sets, method="TPS + closest point (LOO)")
 
@@ -135,9 +180,15 @@ def _evaluate(name, work_dir, truth_dir, n_targets, n_triples, n_points, rng) ->
         size = np.sqrt(_area(mesh_a)[0])
         cycle.append(float(np.median(np.linalg.norm(back - pts, axis=1)) / size))
         print(f"[{name}] cycle {a}->{b}->{c}->{a}: {cycle[-1]:.4f}", flush=True)
+    maps = [dense.correspondence(reference, t) for t in targets]
     return {
         "reference": reference,
         "targets": targets,
+        "carry": "intrinsic" if intrinsic else "symmetric-aware",
+        "dense_settings": dense.settings.params(),
+        "symmetric": [m.symmetric for m in maps],
+        "mirrored": [m.mirrored for m in maps],
+        "refined": [m.refined for m in maps],
         "n_points": n_points,
         "cycle_error_rel": float(np.median(cycle)),
         "cycle_error_rel_per_triple": cycle,
@@ -159,15 +210,32 @@ def main() -> None:
     parser.add_argument("--skulls", type=int, default=5, help="specimens, reference included")
     parser.add_argument("--triples", type=int, default=8)
     parser.add_argument("--points", type=int, default=500)
+    parser.add_argument(
+        "--only", choices=("mandibles", "skulls"), help="one data set (RESULTS.md untouched)"
+    )
+    parser.add_argument(
+        "--carry",
+        choices=("symmetric", "intrinsic"),
+        default="symmetric",
+        help="symmetric-aware maps (what correspond gives) or the spectral maps alone",
+    )
+    parser.add_argument(
+        "--skull-work",
+        type=Path,
+        default=CACHE / "work_skull12000",
+        help="prepared skull work directory (bench_skull.py prepares it)",
+    )
     args = parser.parse_args()
     data = require_data()
+    intrinsic = args.carry == "intrinsic"
     rng = np.random.default_rng(0)
     started = time.perf_counter()
-    mandible_work = CACHE / "work_test103"
-    if not (mandible_work / "manifest.json").exists():
-        mandible_work = prepared("test103", data / "test103" / "meshes")
-    results = {
-        "mandibles": _evaluate(
+    results = {}
+    if args.only in (None, "mandibles"):
+        mandible_work = CACHE / "work_test103"
+        if not (mandible_work / "manifest.json").exists():
+            mandible_work = prepared("test103", data / "test103" / "meshes")
+        results["mandibles"] = _evaluate(
             "mandibles",
             mandible_work,
             data / "test103" / "landmarks",
@@ -175,15 +243,26 @@ def main() -> None:
             args.triples,
             args.points,
             rng,
+            intrinsic,
         )  # fmt: skip
-    }
-    skull_work = CACHE / "work_skull12000"
-    if (skull_work / "manifest.json").exists() and SKULL_DIR.is_dir():
+    else:
+        # The triples the mandibles would have drawn, so the skulls get the same as in a full run.
+        for _ in range(args.triples):
+            rng.choice(1 + args.mandible_targets, 3, replace=False)
+    skull_work = args.skull_work
+    if (
+        args.only in (None, "skulls")
+        and (skull_work / "manifest.json").exists()
+        and SKULL_DIR.is_dir()
+    ):
         results["skulls"] = _evaluate(
             "skulls", skull_work, SKULL_DIR / "landmarks",
-            args.skulls - 1, args.triples, args.points, rng,
+            args.skulls - 1, args.triples, args.points, rng, intrinsic,
         )  # fmt: skip
-    m = results["mandibles"]
+    if not results:
+        print("no data set to run")
+        raise SystemExit(0)
+    m = results.get("mandibles") or next(iter(results.values()))
     payload = {
         "cycle_error_rel": m["cycle_error_rel"],
         "landmarks_via_dense_rmse_mm": m["landmarks_via_dense_rmse_mm"],
@@ -192,10 +271,13 @@ def main() -> None:
         "commit": commit(),
         "machine": machine(),
         "descriptors": "wks",
+        "carry": args.carry,
+        "options": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
         "seconds": time.perf_counter() - started,
         "datasets": results,
     }
-    write_json("dense", payload)
+    partial = args.only is not None or intrinsic
+    write_json(f"dense_{args.only or 'all'}_{args.carry}" if partial else "dense", payload)
     rows = [
         "| data | targets | cycle A->B->C->A / sqrt(area) (median) | coverage (median, min) "
         "| landmarks via dense maps, RMSE mm | TPS + closest point (leave one out), RMSE mm "
@@ -213,8 +295,9 @@ def main() -> None:
         [
             "## Dense correspondence (semilandmarks)",
             "",
-            f"Command: `nice -n 19 .venv/bin/python benchmarks/bench_dense.py` "
-            f"(defaults: {args.mandible_targets} mandible targets, {args.skulls} skulls, "
+            f"Command: `nice -n 19 .venv/bin/python benchmarks/bench_dense.py"
+            f"{''.join(' ' + a for a in sys.argv[1:])}` "
+            f"({args.mandible_targets} mandible targets, {args.skulls} skulls, "
             f"{args.triples} triples, {args.points} points; WKS descriptors, no training). "
             f"Commit {payload['commit']}; machine: {payload['machine']}; "
             f"{payload['seconds']:.0f} s in all, niced while other benchmarks ran.",
@@ -231,7 +314,8 @@ def main() -> None:
             "do not. Seconds per specimen: descriptors, map and carrying 500 points.",
         ]
     )
-    update_results_section("dense", markdown)
+    if not partial:
+        update_results_section("dense", markdown)
     print(markdown)
 
 

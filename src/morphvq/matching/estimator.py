@@ -32,13 +32,13 @@ from .combine import (
     flag_outliers,
     suspicious_template_landmarks,
 )
-from .extrinsic import nonrigid_icp, robust_similarity, similarity_icp
+from .extrinsic import extrinsic_fit
 from .placement import SURFACE_MODES, place_on_surface, project_estimates
 from .quality import orthogonality_error, quality_weights
 from .specimen import Specimen
 from .spectral import SpectralMatcher, SpectralShape
 from .surface import MeshSurface
-from .symmetry import SWITCH_RATIO, choose_orientation, find_mirror
+from .symmetry import choose_orientation, find_mirror
 from .transfer import TemplateLandmarks, check_transfer, transfer_landmarks
 
 __all__ = ["LandmarkTransfer", "LandmarkPrediction", "LeaveOneOutResult", "Specimen"]
@@ -350,32 +350,20 @@ class LandmarkTransfer(ParamsMixin):
         template explains the target) and the deformed template's landmarks.
         """
         side, template = self.sides_[index], self.templates_[index]
-        samples = side.spectral.samples.samples
-        images = self.matcher_.images(fmap, side.spectral, target.spectral, samples)
-        source = side.vertices_mm[samples]
-        pose, residual = robust_similarity(source, target.vertices_mm[images])
-        mirrored = False
-        if target.mirror is not None:
-            flipped, flipped_residual = robust_similarity(
-                source, target.vertices_mm[target.mirror[images]]
-            )
-            if flipped_residual < SWITCH_RATIO * residual:
-                pose, mirrored = flipped, True
-        tree = target.surface.tree
-        pose = similarity_icp(source, tree, target.vertices_mm, pose)
-        # The pose uses every sample; the smooth deformation, whose cost is cubic in the
-        # number of centres, a subset of them.
-        warp = nonrigid_icp(
-            source[: int(self.extrinsic_samples)],
-            tree,
+        result = extrinsic_fit(
+            fmap,
+            side.spectral,
+            side.vertices_mm,
+            target.spectral,
             target.vertices_mm,
-            pose,
-            size=self.size_,
+            target.surface.tree,
+            self.size_,
+            mirror=target.mirror,
+            samples=int(self.extrinsic_samples),
             widths=tuple(self.extrinsic_widths),
         )
-        fit = float(np.mean(tree.query(warp.apply(source))[0])) / self.size_
-        _, image = tree.query(warp.apply(side.vertices_mm[template.query_vertices]))
-        return np.asarray(image, dtype=np.int64), mirrored, fit, warp.apply(template.landmarks_mm)
+        image = result.images(template.query_vertices)
+        return image, result.mirrored, result.fit, result.deform(template.landmarks_mm)
 
     def _spectral_ranking(self, target: _Side, templates: np.ndarray) -> np.ndarray:
         """Order of ``templates`` by distance of log-spectra to the target's (cheap, O(k))."""

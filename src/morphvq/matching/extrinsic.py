@@ -8,6 +8,10 @@ target, then a smooth non-rigid ICP (Gaussian radial basis displacement, coarse 
 The template's landmark neighbourhoods, carried by this deformation, land on the nearest
 target vertices, and the local transfer proceeds from there as with the spectral map.
 Everything is in units of ``size`` (the specimen's square-root area), so any unit works.
+
+:func:`extrinsic_fit` is the whole step for one map (orientation, pose, deformation), shared
+by landmarking (template -> target) and dense correspondence (reference -> target,
+:mod:`.dense`).
 """
 
 from __future__ import annotations
@@ -17,7 +21,19 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Similarity", "robust_similarity", "similarity_icp", "NonRigidWarp", "nonrigid_icp"]
+from .spectral import SpectralMatcher, SpectralShape
+from .symmetry import SWITCH_RATIO
+
+__all__ = [
+    "Similarity",
+    "robust_similarity",
+    "similarity_icp",
+    "NonRigidWarp",
+    "nonrigid_icp",
+    "ExtrinsicFit",
+    "oriented_pose",
+    "extrinsic_fit",
+]
 
 
 @dataclass(frozen=True)
@@ -140,3 +156,122 @@ def nonrigid_icp(
             coefficients.append(coefficient)
             moved = moved + kernel @ coefficient
     return NonRigidWarp(similarity, tuple(centres), tuple(used_widths), tuple(coefficients))
+
+
+def oriented_pose(
+    fmap: np.ndarray,
+    source: SpectralShape,
+    source_vertices: np.ndarray,
+    target: SpectralShape,
+    target_vertices: np.ndarray,
+    mirror: np.ndarray | None = None,
+) -> tuple[Similarity, bool]:
+    """Robust similarity pose of the source's ZoomOut samples through ``fmap``, and its side.
+
+    The samples' images under ``fmap`` are fitted by a proper similarity; with a ``mirror``
+    map (the target's reflection onto itself), their mirrored images are fitted too and used
+    when the residual is clearly lower (:data:`~.symmetry.SWITCH_RATIO`): a map that swaps
+    left and right cannot be followed by a rigid motion, its mirror can.
+
+    Returns
+    -------
+    pose : Similarity, source frame -> target frame
+    mirrored : bool, the mirrored images were used
+    """
+    samples = source.samples.samples
+    images = SpectralMatcher.images(fmap, source, target, samples)
+    points = source_vertices[samples]
+    pose, residual = robust_similarity(points, target_vertices[images])
+    if mirror is not None:
+        flipped, flipped_residual = robust_similarity(points, target_vertices[mirror[images]])
+        if flipped_residual < SWITCH_RATIO * residual:
+            return flipped, True
+    return pose, False
+
+
+@dataclass(frozen=True)
+class ExtrinsicFit:
+    """The source posed and deformed onto the target (:func:`extrinsic_fit`).
+
+    Attributes
+    ----------
+    warp : NonRigidWarp, source frame -> target frame
+    mirrored : bool, the pose follows the mirrored map (the intrinsic map swapped sides)
+    fit : float, mean distance of the deformed source samples to the target's vertices,
+        relative to ``size`` (how well the source explains the target)
+    source_vertices : (n_source, 3) float64
+    target_tree : cKDTree of the target's vertices
+    """
+
+    warp: NonRigidWarp
+    mirrored: bool
+    fit: float
+    source_vertices: np.ndarray
+    target_tree: cKDTree
+
+    def deform(self, points: np.ndarray) -> np.ndarray:
+        """Positions (source frame) carried by the deformation into the target frame."""
+        return self.warp.apply(points)
+
+    def nearest(self, points: np.ndarray) -> np.ndarray:
+        """Target vertex nearest to each deformed source position, int64."""
+        _, image = self.target_tree.query(self.warp.apply(points))
+        return np.asarray(image, dtype=np.int64)
+
+    def images(self, rows: np.ndarray) -> np.ndarray:
+        """Target vertex of each source vertex ``rows``: nearest to the deformed source."""
+        return self.nearest(self.source_vertices[rows])
+
+    def deformed_source(self) -> np.ndarray:
+        """Every source vertex, deformed onto the target, (n_source, 3)."""
+        return self.warp.apply(self.source_vertices)
+
+
+def extrinsic_fit(
+    fmap: np.ndarray,
+    source: SpectralShape,
+    source_vertices: np.ndarray,
+    target: SpectralShape,
+    target_vertices: np.ndarray,
+    target_tree: cKDTree,
+    size: float,
+    *,
+    mirror: np.ndarray | None = None,
+    samples: int = 1000,
+    widths: tuple[float, ...] = (0.2, 0.1, 0.05),
+) -> ExtrinsicFit:
+    """Pose the source onto the target with ``fmap``'s correspondences, then deform it.
+
+    The pose (:func:`oriented_pose`, mirrored when ``mirror`` is given and the map swaps
+    sides) is refined by similarity ICP on every ZoomOut sample of the source, then the first
+    ``samples`` of them steer a smooth non-rigid ICP (Gaussian widths ``widths``, fractions
+    of ``size``).
+
+    Parameters
+    ----------
+    fmap : (k_target, k_source) refined functional map source -> target
+    source, target : SpectralShape
+    source_vertices, target_vertices : (n, 3) float64, any unit (the same for both)
+    target_tree : cKDTree of ``target_vertices``
+    size : float, the length unit (the specimens' square-root area)
+    mirror : (n_target,) int, the target's mirror vertex map; None: not symmetric
+    samples : int, centres of the non-rigid deformation (its cost is cubic in them)
+    widths : tuple of float
+    """
+    source_vertices = np.asarray(source_vertices, dtype=np.float64)
+    target_vertices = np.asarray(target_vertices, dtype=np.float64)
+    pose, mirrored = oriented_pose(fmap, source, source_vertices, target, target_vertices, mirror)
+    points = source_vertices[source.samples.samples]
+    pose = similarity_icp(points, target_tree, target_vertices, pose)
+    # The pose uses every sample; the smooth deformation, whose cost is cubic in the
+    # number of centres, a subset of them.
+    warp = nonrigid_icp(
+        points[: int(samples)],
+        target_tree,
+        target_vertices,
+        pose,
+        size=size,
+        widths=tuple(widths),
+    )
+    fit = float(np.mean(target_tree.query(warp.apply(points))[0])) / size
+    return ExtrinsicFit(warp, mirrored, fit, source_vertices, target_tree)

@@ -3,6 +3,12 @@
 One task per target on the executor (the reference's spectral side is shared once per
 worker); each writes ``OUT/<target>.npz`` at once, and a re-run skips targets already
 written for the same reference, descriptors and settings.
+
+On bilaterally symmetric bones (skulls) the maps get what landmarking gets, from the same
+``symmetry`` / ``extrinsic`` settings of the :class:`~morphvq.config.LandmarkConfig`
+(:mod:`morphvq.matching.dense`): with the defaults, a target with a mirror symmetry has the
+reference posed (mirrored back when the intrinsic map swaps sides) and deformed onto it, and
+its map is read off the deformed reference; other bones keep the intrinsic map.
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ from ..atomic import atomic_path, ensure_writable_folder, folder_lock, write_tex
 from ..config import LandmarkConfig, config_to_dict
 from ..errors import ConfigError
 from ..executor import Executor, make_executor
+from ..geometry.mesh_check import specimen_size
+from ..matching.dense import DenseSettings, dense_correspondence
 from ..matching.estimator import LandmarkTransfer
 from ..matching.spectral import SpectralMatcher, SpectralShape
 from .descriptors import DescriptorSource
@@ -37,6 +45,9 @@ class _CorrespondJob:
     matcher: SpectralMatcher
     reference: str
     reference_side: SpectralShape
+    reference_vertices: np.ndarray
+    reference_size: float
+    settings: DenseSettings
     work_dir: str
     model_path: str | None
     out_dir: str
@@ -56,18 +67,49 @@ def _correspond_target(job: _CorrespondJob, target: str) -> str:
     source = DescriptorSource(work, job.model_path)
     operators = work.operators(target)
     side = job.matcher.shape(operators, source.get(target, operators), job.seed)
-    fmap, p2p = job.matcher.dense_map(job.reference_side, side)
+    vertices = np.asarray(work.mesh(target).vertices, dtype=np.float64)
+    fmap = job.matcher.fmaps([job.reference_side], side)[0]
+    dense = dense_correspondence(
+        fmap,
+        job.reference_side,
+        job.reference_vertices,
+        side,
+        vertices,
+        job.reference_size,
+        mirror=job.settings.mirror(vertices, job.seed),
+        settings=job.settings,
+    )
+    p2p = dense.p2p_to_reference()
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as handle:
             np.savez_compressed(
                 handle,
                 p2p_to_reference=p2p.astype(np.int32),
                 fmap_reference_to_target=fmap.astype(np.float32),
+                symmetric=np.asarray(dense.symmetric),
+                mirrored=np.asarray(dense.mirrored),
+                refined=np.asarray(dense.refined),
+                fit=np.asarray(dense.fit, dtype=np.float64),
                 reference=np.asarray(job.reference),
                 target=np.asarray(target),
                 key=np.asarray(job.key),
             )
     return target
+
+
+def _map_flags(out_dir: Path, target: str) -> dict:
+    """What ``index.json`` says of one target's map (read back from its npz)."""
+    try:
+        with np.load(out_dir / f"{target}.npz", allow_pickle=False) as stored:
+            fit = float(stored["fit"])
+            return {
+                "symmetric": bool(stored["symmetric"]),
+                "mirrored": bool(stored["mirrored"]),
+                "refined": bool(stored["refined"]),
+                "fit": fit if np.isfinite(fit) else None,
+            }
+    except (OSError, ValueError, KeyError):
+        return {}
 
 
 def correspond_workdir(
@@ -88,6 +130,15 @@ def correspond_workdir(
     quantity on the reference (a segmentation, a curve, a patch of semilandmarks) is carried
     to a target by indexing. The refined functional map ``fmap_reference_to_target`` is stored
     too (``(k, k)`` float32), so other quantities can be transferred spectrally.
+
+    On a symmetric target (``config.symmetry``, ``config.extrinsic``: see
+    :mod:`morphvq.matching.dense`) the map keeps left and right: each npz also holds
+    ``symmetric`` (a mirror symmetry was found), ``mirrored`` (the intrinsic map swapped sides
+    and was mirrored back), ``refined`` (read off the reference posed and deformed onto the
+    target: entry ``i`` is then the deformed reference's vertex nearest to target vertex
+    ``i``) and ``fit`` (the deformed reference's mean distance to the target over the
+    reference's size; NaN when not refined); ``index.json`` lists them per target. The
+    fmap is the intrinsic one in every case.
     """
     work = WorkDir(work_dir).load()
     if work.record(reference) is None or not work.record(reference).ok:
@@ -103,10 +154,14 @@ def correspond_workdir(
             source.get(sid)  # the network once per shape, here; workers read the cache
     reference_ops = work.operators(reference)
     reference_side = matcher.shape(reference_ops, source.get(reference, reference_ops), seed)
+    reference_mesh = work.mesh(reference)
+    settings = DenseSettings.from_config(config)
     key = hashlib.sha256(
         json.dumps(
             [
                 matcher.get_params(),
+                settings.params(),
+                seed,
                 reference,
                 work.prepared_record(reference).cache_key,
                 source.tag,
@@ -118,6 +173,9 @@ def correspond_workdir(
         matcher,
         reference,
         reference_side,
+        np.asarray(reference_mesh.vertices, dtype=np.float64),
+        specimen_size(reference_mesh.vertices, reference_mesh.faces),
+        settings,
         str(work.root),
         str(model_path) if model_path else None,
         str(out_dir),
@@ -140,6 +198,7 @@ def correspond_workdir(
             "descriptors": source.name,
             "config": config_to_dict(config),
             "format": "npz per target: p2p_to_reference[i] = reference vertex of target vertex i",
+            "maps": {target: _map_flags(out_dir, target) for target in target_ids},
         }
         write_text_atomic(out_dir / "index.json", json.dumps(index, indent=1) + "\n")
     return out_dir

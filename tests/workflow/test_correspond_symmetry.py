@@ -1,0 +1,125 @@
+"""``correspond`` on symmetric bones keeps left and right; on other bones, the intrinsic map."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from morphvq.config import LandmarkConfig
+from morphvq.geometry.synthetic import write_synthetic_dataset
+from morphvq.workflow.correspond import correspond_workdir, matcher_from_config
+from morphvq.workflow.descriptors import DescriptorSource
+from morphvq.workflow.prepare import prepare_folder
+from morphvq.workflow.workdir import WorkDir
+
+FAST = LandmarkConfig(zoomout_to=50, zoomout_samples=600, n_jobs=1)
+SHIFT = np.array([10.0, -4.0, 2.0])
+
+
+def _bone(jitter_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mirror-symmetric about x = 0 only, with a jittered (asymmetric) triangulation."""
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    v = np.asarray(sphere.vertices)
+    v = v + 0.01 * np.random.default_rng(jitter_seed).normal(size=v.shape)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = v * [4.0, 9.0, 3.0]
+    folded = np.column_stack([np.abs(v[:, 0]), v[:, 1], v[:, 2]])
+    bump = np.exp(-np.sum((folded - [3.0, 4.0, 1.0]) ** 2, axis=1) / 4.0)
+    return v * (1.0 + 0.3 * bump[:, None]), np.asarray(sphere.faces)
+
+
+@pytest.fixture(scope="module")
+def skulls(tmp_path_factory):
+    """A reference bone and another one as it is and mirrored (so one intrinsic map swaps)."""
+    root = tmp_path_factory.mktemp("symmetric")
+    meshes = root / "meshes"
+    meshes.mkdir()
+    rotations = {}
+    rest, faces = _bone(1)
+    other, other_faces = _bone(3)
+    for name, vertices, f, seed in (
+        ("ref", rest, faces, 2),
+        ("direct", other, other_faces, 4),
+        ("mirrored", other * [-1.0, 1.0, 1.0], other_faces[:, ::-1], 4),
+    ):
+        rotation = Rotation.random(random_state=seed).as_matrix()
+        rotations[name] = rotation
+        mesh = trimesh.Trimesh(vertices @ rotation.T + SHIFT, f, process=False)
+        mesh.export(meshes / f"{name}.ply")
+    work = root / "work"
+    assert not prepare_folder(meshes, work, n_jobs=1).failed
+    return work, rotations
+
+
+def _rest_x(work: WorkDir, name: str, rotations) -> np.ndarray:
+    vertices = np.asarray(work.mesh(name).vertices, dtype=np.float64)
+    return ((vertices - SHIFT) @ rotations[name])[:, 0]
+
+
+def test_correspond_keeps_left_and_right_on_symmetric_bones(skulls, tmp_path):
+    work_dir, rotations = skulls
+    out = correspond_workdir(work_dir, "ref", tmp_path / "maps", config=FAST)
+    work = WorkDir(work_dir).load()
+    reference_x = _rest_x(work, "ref", rotations)
+    index = json.loads((out / "index.json").read_text())
+    mirrored = {}
+    for target in ("direct", "mirrored"):
+        with np.load(out / f"{target}.npz") as stored:
+            assert bool(stored["symmetric"]) and bool(stored["refined"])
+            assert np.isfinite(float(stored["fit"]))
+            mirrored[target] = bool(stored["mirrored"])
+            p2p = stored["p2p_to_reference"]
+        target_x = _rest_x(work, target, rotations)
+        left = target_x > 1.0
+        assert np.mean(reference_x[p2p[left]] > 0.0) > 0.95  # a left vertex maps to the left
+        assert index["maps"][target]["mirrored"] == mirrored[target]
+        assert index["maps"][target]["refined"] is True
+    # The two targets have the same intrinsic geometry: exactly one map was mirrored back.
+    assert sorted(mirrored.values()) == [False, True]
+
+    intrinsic = correspond_workdir(
+        work_dir,
+        "ref",
+        tmp_path / "intrinsic",
+        config=LandmarkConfig(**{**FAST.__dict__, "symmetry": "off"}),
+    )
+    swapped = []
+    for target in ("direct", "mirrored"):
+        with np.load(intrinsic / f"{target}.npz") as stored:
+            assert not (bool(stored["mirrored"]) or bool(stored["refined"]))
+            p2p = stored["p2p_to_reference"]
+        left = _rest_x(work, target, rotations) > 1.0
+        swapped.append(np.mean(reference_x[p2p[left]] > 0.0) < 0.05)
+    assert sum(swapped) == 1  # the intrinsic map swaps sides on one of them
+
+
+def test_correspond_on_asymmetric_bones_is_the_intrinsic_map(tmp_path):
+    dataset = write_synthetic_dataset(tmp_path / "data", 3, n_vertices=1200, random_state=5)
+    work_dir = tmp_path / "work"
+    assert not prepare_folder(dataset.mesh_dir, work_dir, n_jobs=1).failed
+    reference = dataset.names[0]
+    out = correspond_workdir(work_dir, reference, tmp_path / "maps", config=FAST)
+    work = WorkDir(work_dir).load()
+    source = DescriptorSource(work, None)
+    matcher = matcher_from_config(FAST)
+    ops = work.operators(reference)
+    reference_side = matcher.shape(ops, source.get(reference, ops), FAST.random_state)
+    index = json.loads((out / "index.json").read_text())
+    for target in dataset.names[1:]:
+        ops = work.operators(target)
+        side = matcher.shape(ops, source.get(target, ops), FAST.random_state)
+        _, p2p = matcher.dense_map(reference_side, side)
+        with np.load(out / f"{target}.npz") as stored:
+            np.testing.assert_array_equal(stored["p2p_to_reference"], p2p.astype(np.int32))
+            assert not (bool(stored["symmetric"]) or bool(stored["mirrored"]))
+            assert not bool(stored["refined"]) and np.isnan(float(stored["fit"]))
+        assert index["maps"][target] == {
+            "symmetric": False,
+            "mirrored": False,
+            "refined": False,
+            "fit": None,
+        }
