@@ -139,8 +139,9 @@ def report() -> None:
     lines = [
         '## Accuracy against the number of training shapes (issue "Scale out")',
         "",
-        "Each row: `morphvq`'s default `TrainConfig` (3 epochs, at most 100 steps per epoch of 4",
-        "shapes), then the 63 dev mandibles landmarked leave-one-out with default settings.",
+        "Each row: `morphvq train WORK --model M` with its defaults (`TrainConfig`: 3 epochs, at",
+        "most 100 steps per epoch of 4 shapes), then the 63 dev mandibles landmarked",
+        "leave-one-out with default settings (`morphvq landmark`'s).",
         "Training sets are nested: 30 = train30; 60 = train30 + 30 of the 40 unlabelled test103",
         "meshes; 133 = train30 + all of test103 (unsupervised, so it sees the evaluation meshes but",
         "never their landmarks). Machine and commit per row; times on a shared 2-core machine are",
@@ -154,7 +155,11 @@ def report() -> None:
             f"| {r['n_training_shapes']} | {r['steps']} | {r['train_seconds'] / 60:.1f} | "
             f"{r['n_targets']} | {r['mean_rmse_mm']:.4f} | `{r['command']}` | `{r['commit']}` |"
         )
-    lines += ["", f"Machine: {ordered[-1]['machine']}.", ""]
+    missing = [n for n in (30, 60, 133) if n not in latest]
+    lines += ["", f"Machine: {ordered[-1]['machine']}."]
+    if missing:
+        lines.append(f"Not run yet: {', '.join(map(str, missing))} training shapes.")
+    lines.append("")
     update_results_section("train_size", "\n".join(lines))
 
 
