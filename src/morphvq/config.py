@@ -172,7 +172,6 @@ class LandmarkConfig:
     extrinsic_widths: tuple[float, ...] = (0.2, 0.1, 0.05)  # deformation scales, coarse to fine
     rank_by_fit: bool = True  # with extrinsic: rank templates by the deformed fit, not the map
     extrinsic_transfer: str = "map"  # with extrinsic: "map" (transfer on its images) or "warp"
-    local_rank: bool = False  # with extrinsic: keep the best-fitting templates per landmark
     n_jobs: int = -1  # worker processes (scikit-learn: -1 all available cores, -2 all but one)
     random_state: int = 0
 

@@ -185,17 +185,6 @@ def test_extrinsic_warp_takes_the_deformed_templates_landmarks(specimens):
         _fit(_estimator(extrinsic_transfer="tps"), specimens)
 
 
-def test_local_rank_keeps_the_best_fitting_templates_per_landmark(specimens):
-    items, operators = specimens
-    truth = items[4].landmarks.points
-    estimator = _fit(_estimator(extrinsic="on", extrinsic_keep=0.5, local_rank=True), specimens)
-    prediction = estimator.predict(_target(specimens, 4), exclude=4)
-    assert np.linalg.norm(prediction.points_mm - truth, axis=1).mean() < TOLERANCE_MM
-    kept = np.isfinite(prediction.estimates[..., 0])  # (templates, landmarks)
-    assert np.all(kept.sum(axis=0) == round(0.5 * (N_SPECIMENS - 1)))
-    assert np.isfinite(prediction.points_mm).all() and np.isfinite(prediction.spread_mm).all()
-
-
 def test_preselect_bounds_the_templates_mapped_per_target(specimens):
     items, operators = specimens
     estimator = _fit(_estimator(preselect=2), specimens)

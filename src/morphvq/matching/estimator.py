@@ -192,7 +192,6 @@ class LandmarkTransfer(ParamsMixin):
         rank_by_fit: bool = True,
         extrinsic_keep: float = 0.5,
         extrinsic_transfer: str = "map",
-        local_rank: bool = False,
     ) -> None:
         self.n_basis = n_basis
         self.fmap_lambda = fmap_lambda
@@ -211,7 +210,6 @@ class LandmarkTransfer(ParamsMixin):
         self.rank_by_fit = rank_by_fit
         self.extrinsic_keep = extrinsic_keep
         self.extrinsic_transfer = extrinsic_transfer
-        self.local_rank = local_rank
         self.max_neighbors = max_neighbors
         self.combine = combine
         self.n_templates = n_templates
@@ -242,7 +240,6 @@ class LandmarkTransfer(ParamsMixin):
             extrinsic_widths=tuple(config.extrinsic_widths),
             rank_by_fit=config.rank_by_fit,
             extrinsic_transfer=config.extrinsic_transfer,
-            local_rank=config.local_rank,
             max_neighbors=config.max_neighbors,
             combine=config.combine,
             n_templates=config.n_templates,
@@ -345,13 +342,12 @@ class LandmarkTransfer(ParamsMixin):
 
     def _extrinsic_images(
         self, index: int, target: _Side, fmap: np.ndarray
-    ) -> tuple[np.ndarray, bool, float, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, bool, float, np.ndarray]:
         """Target vertices of the template's query vertices after posing and deforming it.
 
         Also returns whether the pose is mirrored, the deformed template's fit (mean distance
         of its samples to the target surface relative to the size, a measure of how well this
-        template explains the target), the deformed template's landmarks and the fit of each
-        landmark's deformed patch (same measure, per landmark).
+        template explains the target) and the deformed template's landmarks.
         """
         side, template = self.sides_[index], self.templates_[index]
         result = extrinsic_fit(
@@ -367,14 +363,7 @@ class LandmarkTransfer(ParamsMixin):
             widths=tuple(self.extrinsic_widths),
         )
         image = result.images(template.query_vertices)
-        patch = template.patch_mm
-        distance, _ = target.surface.tree.query(result.deform(patch.reshape(-1, 3)))
-        weights = template.patch_weights
-        total = weights.sum(axis=1)
-        local = (distance.reshape(weights.shape) * weights).sum(axis=1) / np.maximum(total, 1e-300)
-        local = np.where(total > 0, local / self.size_, result.fit)  # empty patch: whole fit
-        landmarks = result.deform(template.landmarks_mm)
-        return image, result.mirrored, result.fit, landmarks, local
+        return image, result.mirrored, result.fit, result.deform(template.landmarks_mm)
 
     def _spectral_ranking(self, target: _Side, templates: np.ndarray) -> np.ndarray:
         """Order of ``templates`` by distance of log-spectra to the target's (cheap, O(k))."""
@@ -413,7 +402,6 @@ class LandmarkTransfer(ParamsMixin):
         estimates = np.full((n_all, self.n_landmarks_, 3), np.nan)
         map_error = np.full(n_all, np.nan)
         mirrored = np.zeros(n_all, dtype=bool)
-        local_fit = np.full((n_all, self.n_landmarks_), np.inf)
         extrinsic = self.extrinsic == "on" or (
             self.extrinsic == "auto" and target.mirror is not None
         )
@@ -421,9 +409,7 @@ class LandmarkTransfer(ParamsMixin):
         for i, fmap in zip(used, fmaps, strict=True):
             template = self.templates_[i]
             if extrinsic:
-                image, mirrored[i], fit, warped, local_fit[i] = self._extrinsic_images(
-                    i, target, fmap
-                )
+                image, mirrored[i], fit, warped = self._extrinsic_images(i, target, fmap)
             else:
                 image = self.matcher_.images(
                     fmap, self.sides_[i].spectral, target.spectral, template.query_vertices
@@ -453,14 +439,7 @@ class LandmarkTransfer(ParamsMixin):
         keep = int(self.n_templates) if int(self.n_templates) > 0 else used.size
         if extrinsic and self.extrinsic_keep < 1.0:
             keep = min(keep, max(1, int(round(self.extrinsic_keep * used.size))))
-        if keep < used.size and extrinsic and self.local_rank:
-            # Per landmark: the templates whose deformed patch there fits the target best.
-            order = np.argsort(local_fit[used], axis=0, kind="stable")
-            for landmark in range(self.n_landmarks_):
-                worst = used[order[keep:, landmark]]
-                estimates[worst, landmark] = np.nan
-                free[worst, landmark] = np.nan
-        elif keep < used.size:
+        if keep < used.size:
             worst = used[np.argsort(map_error[used])[keep:]]
             estimates[worst] = np.nan
             free[worst] = np.nan
