@@ -50,6 +50,7 @@ from ..executor import Executor, make_executor
 from ..io.landmark_tables import write_landmark_csv, write_morphologika, write_tps
 from ..io.landmarks import LandmarkSet, write_fcsv, write_mrk_json
 from ..matching.combine import flag_outliers, suspicious_template_landmarks
+from ..matching.dense import DenseSettings, dense_correspondence
 from ..matching.estimator import LandmarkTransfer
 from ..matching.specimen import Specimen
 from .descriptors import DescriptorSource
@@ -564,8 +565,21 @@ def _correspondence_picture(out_dir, work, source, estimator, template_ids, targ
     operators = work.operators(target)
     mesh = work.mesh(target)
     matcher = estimator.matcher_
-    target_side = matcher.shape(operators, source.get(target, operators), estimator.random_state)
-    _, p2p = matcher.dense_map(estimator.sides_[0].spectral, target_side)
+    seed = int(estimator.random_state)
+    target_side = matcher.shape(operators, source.get(target, operators), seed)
+    template_side = estimator.sides_[0].spectral
+    # The same symmetric-aware correspondence as `correspond`: no swapped sides on a skull.
+    dense = DenseSettings.from_config(estimator)
+    p2p = dense_correspondence(
+        matcher.fmaps([template_side], target_side)[0],
+        template_side,
+        meshes[template].vertices,
+        target_side,
+        mesh.vertices,
+        estimator.size_,
+        mirror=dense.mirror(mesh.vertices, seed),
+        settings=dense,
+    ).p2p_to_reference()
     return correspondence_figure(
         OutputLayout(out_dir).correspondence_figure,
         meshes[template].vertices,
