@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..matching.dense import DenseSettings, dense_correspondence
 from ..matching.spectral import SpectralMatcher, SpectralShape
 from .descriptors import DescriptorSource
 from .layout import OutputLayout
@@ -34,7 +35,7 @@ __all__ = [
     "specimen_key",
 ]
 
-RESULT_VERSION = 1  # bump when a per-specimen result changes meaning: old ones are recomputed
+RESULT_VERSION = 2  # bump when a per-specimen result changes meaning: old ones are recomputed
 _RESULT_KIND = "semilandmarks"  # tells these files from `morphvq landmark`'s targets/ files
 
 
@@ -43,10 +44,14 @@ class SemilandmarkJob:
     """What every specimen's task shares (sent once to each worker).
 
     ``reference_points[i]`` is reference ``i``'s copy of the semilandmarks: the first
-    reference's own points, carried once to each other reference.
+    reference's own points, carried once to each other reference. ``dense`` keeps left and
+    right apart on symmetric bones (:mod:`morphvq.matching.dense`); ``reference_sizes`` are
+    the length unit of its deformation.
     """
 
     matcher: SpectralMatcher
+    dense: DenseSettings
+    reference_sizes: tuple[float, ...]
     work_dir: str
     out_dir: str
     model_path: str | None
@@ -66,13 +71,37 @@ class SpecimenOutcome:
     reused: bool
 
 
-def carry_between(matcher, source_side, source_vertices, positions, target_side, target_mesh):
-    """``positions`` on the source shape, carried onto the target's surface."""
+def carry_between(
+    matcher,
+    dense: DenseSettings,
+    source_side,
+    source_vertices,
+    source_size: float,
+    positions,
+    target_side,
+    target_mesh,
+    mirror,
+):
+    """``positions`` on the source shape, carried onto the target's surface.
+
+    ``mirror`` is the target's mirror map (``dense.mirror(...)``, found once per target):
+    on a symmetric target the source is posed and deformed onto it, so points keep their side.
+    """
     fmap = matcher.fmaps([source_side], target_side)[0]
+    correspondence = dense_correspondence(
+        fmap,
+        source_side,
+        source_vertices,
+        target_side,
+        target_mesh.vertices,
+        source_size,
+        mirror=mirror,
+        settings=dense,
+    )
     return carry_points(
         source_vertices,
         positions,
-        lambda rows: matcher.images(fmap, source_side, target_side, rows),
+        correspondence.images,
         target_mesh.vertices,
         target_mesh.faces,
     )
@@ -114,18 +143,22 @@ def _place(job: SemilandmarkJob, work: WorkDir, specimen: str):
         side = job.matcher.shape(operators, source.get(specimen, operators), job.seed)
         del operators
         estimates = []
-    for i in range(len(job.references)):
-        if i != own:
-            estimates.append(
-                carry_between(
-                    job.matcher,
-                    job.reference_sides[i],
-                    job.reference_vertices[i],
-                    job.reference_points[i],
-                    side,
-                    mesh,
-                )
+    sources = [i for i in range(len(job.references)) if i != own]
+    mirror = job.dense.mirror(mesh.vertices, job.seed) if sources else None  # once per target
+    for i in sources:
+        estimates.append(
+            carry_between(
+                job.matcher,
+                job.dense,
+                job.reference_sides[i],
+                job.reference_vertices[i],
+                job.reference_sizes[i],
+                job.reference_points[i],
+                side,
+                mesh,
+                mirror,
             )
+        )
     if own == 0:  # the first reference's points define the set; the others only score it
         points = job.reference_points[0]
         distance = [np.linalg.norm(e - points, axis=1) for e in estimates[1:]]

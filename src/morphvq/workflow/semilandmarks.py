@@ -47,8 +47,10 @@ from ..atomic import ensure_writable_folder, folder_lock, write_text_atomic
 from ..config import LandmarkConfig, config_to_dict
 from ..errors import ConfigError, OutputError
 from ..executor import Executor, make_executor
+from ..geometry.mesh_check import specimen_size
 from ..io.landmarks import LandmarkSet
 from ..io.meshes import MeshData
+from ..matching.dense import DenseSettings
 from ..matching.spectral import SpectralMatcher
 from .correspond import matcher_from_config
 from .descriptors import DescriptorSource
@@ -223,6 +225,7 @@ def semilandmark_workdir(
                 "matcher": matcher.get_params(),
                 "seed": int(config.random_state),
                 "n_neighbours": N_NEIGHBOURS,
+                "dense": DenseSettings.from_config(config).params(),
                 "shape_settings": config_to_dict(work.settings),
                 "descriptors": source.tag,
                 "references": [[ref, inputs[ref]] for ref in references],
@@ -323,13 +326,27 @@ def _make_job(plan: _Plan, pending: Sequence[str]) -> SemilandmarkJob:
         del operators
     meshes += [work.mesh(ref) for ref in plan.references[1:]]
     positions = plan.points.positions
+    dense = DenseSettings.from_config(plan.config)
+    sizes = tuple(specimen_size(m.vertices, m.faces) for m in meshes)
     copies = [positions]
     for i in range(1, len(plan.references)):
         copies.append(
-            carry_between(matcher, sides[0], meshes[0].vertices, positions, sides[i], meshes[i])
+            carry_between(
+                matcher,
+                dense,
+                sides[0],
+                meshes[0].vertices,
+                sizes[0],
+                positions,
+                sides[i],
+                meshes[i],
+                dense.mirror(meshes[i].vertices, seed),
+            )
         )
     return SemilandmarkJob(
         matcher=matcher,
+        dense=dense,
+        reference_sizes=sizes,
         work_dir=str(work.root),
         out_dir=str(plan.out_dir),
         model_path=plan.model_path,
