@@ -58,3 +58,18 @@ def pair(n_basis: int = 40):
         features_2=features(vertices_2_rest),
         true_p2p_21=true_p2p_21,
     )
+
+
+def symmetric_bone(jitter_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """An ellipsoid with a bump on each side, mirror-symmetric about x = 0 only.
+
+    The vertices are jittered along the surface, so the triangulation is not symmetric.
+    """
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    v = np.asarray(sphere.vertices)
+    v = v + 0.01 * np.random.default_rng(jitter_seed).normal(size=v.shape)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = v * [4.0, 9.0, 3.0]
+    folded = np.column_stack([np.abs(v[:, 0]), v[:, 1], v[:, 2]])
+    bump = np.exp(-np.sum((folded - [3.0, 4.0, 1.0]) ** 2, axis=1) / 4.0)
+    return v * (1.0 + 0.3 * bump[:, None]), np.asarray(sphere.faces, dtype=np.int64)

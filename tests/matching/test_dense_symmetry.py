@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
 from scipy.spatial.transform import Rotation
 
 from morphvq.config import LandmarkConfig, ShapeSettings
@@ -24,24 +23,11 @@ from morphvq.matching.specimen import Specimen
 from morphvq.matching.spectral import SpectralMatcher
 from morphvq.matching.symmetry import SWITCH_RATIO
 
+from ._shapes import symmetric_bone
+
 SETTINGS = ShapeSettings(n_basis=60, n_complex_basis=4)
 MATCHER = dict(n_basis=20, zoomout_to=50, zoomout_samples=600)
 SHIFT = np.array([10.0, -4.0, 2.0])
-
-
-def symmetric_bone(jitter_seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """An ellipsoid with a bump on each side, mirror-symmetric about x = 0 only.
-
-    The vertices are jittered along the surface, so the triangulation is not symmetric.
-    """
-    sphere = trimesh.creation.icosphere(subdivisions=4)
-    v = np.asarray(sphere.vertices)
-    v = v + 0.01 * np.random.default_rng(jitter_seed).normal(size=v.shape)
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    v = v * [4.0, 9.0, 3.0]
-    folded = np.column_stack([np.abs(v[:, 0]), v[:, 1], v[:, 2]])
-    bump = np.exp(-np.sum((folded - [3.0, 4.0, 1.0]) ** 2, axis=1) / 4.0)
-    return v * (1.0 + 0.3 * bump[:, None]), np.asarray(sphere.faces, dtype=np.int64)
 
 
 def posed(rest: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -238,7 +224,7 @@ def test_landmarking_uses_the_shared_extrinsic_step_exactly(bones):
         assert target.mirror is not None
         side = estimator.sides_[index]
         fmap = estimator.matcher_.fmaps([side.spectral], target.spectral)[0]
-        image, mirrored, fit, warped = estimator._extrinsic_images(index, target, fmap)
+        image, mirrored, fit = estimator._extrinsic_images(index, target, fmap)
         tree = target.surface.tree
         warp, mirrored_2, fit_2 = _steps_one_by_one(
             fmap,
@@ -253,7 +239,6 @@ def test_landmarking_uses_the_shared_extrinsic_step_exactly(bones):
         template = estimator.templates_[index]
         _, expected = tree.query(warp.apply(side.vertices_mm[template.query_vertices]))
         np.testing.assert_array_equal(image, expected)
-        np.testing.assert_array_equal(warped, warp.apply(template.landmarks_mm))
         assert (mirrored, fit) == (mirrored_2, fit_2)
         shared = extrinsic_fit(
             fmap,

@@ -16,20 +16,10 @@ from morphvq.workflow.descriptors import DescriptorSource
 from morphvq.workflow.prepare import prepare_folder
 from morphvq.workflow.workdir import WorkDir
 
+from ..matching._shapes import symmetric_bone
+
 FAST = LandmarkConfig(zoomout_to=50, zoomout_samples=600, n_jobs=1)
 SHIFT = np.array([10.0, -4.0, 2.0])
-
-
-def _bone(jitter_seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mirror-symmetric about x = 0 only, with a jittered (asymmetric) triangulation."""
-    sphere = trimesh.creation.icosphere(subdivisions=4)
-    v = np.asarray(sphere.vertices)
-    v = v + 0.01 * np.random.default_rng(jitter_seed).normal(size=v.shape)
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    v = v * [4.0, 9.0, 3.0]
-    folded = np.column_stack([np.abs(v[:, 0]), v[:, 1], v[:, 2]])
-    bump = np.exp(-np.sum((folded - [3.0, 4.0, 1.0]) ** 2, axis=1) / 4.0)
-    return v * (1.0 + 0.3 * bump[:, None]), np.asarray(sphere.faces)
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +29,8 @@ def skulls(tmp_path_factory):
     meshes = root / "meshes"
     meshes.mkdir()
     rotations = {}
-    rest, faces = _bone(1)
-    other, other_faces = _bone(3)
+    rest, faces = symmetric_bone(1)
+    other, other_faces = symmetric_bone(3)
     for name, vertices, f, seed in (
         ("ref", rest, faces, 2),
         ("direct", other, other_faces, 4),
@@ -123,3 +113,25 @@ def test_correspond_on_asymmetric_bones_is_the_intrinsic_map(tmp_path):
             "refined": False,
             "fit": None,
         }
+
+
+def test_semilandmarks_keep_their_side_on_symmetric_bones(skulls, tmp_path):
+    """Points sampled on the reference land on the same side of every target (issue 11)."""
+    from morphvq.workflow.semilandmarks import semilandmark_workdir
+
+    work_dir, rotations = skulls
+    summary = semilandmark_workdir(
+        work_dir, "ref", tmp_path / "semi", n_points=60, config=FAST, n_pictures=0
+    )
+    work = WorkDir(work_dir).load()
+    reference = np.asarray(work.mesh("ref").vertices, dtype=np.float64)
+    side = ((reference[summary.reference_vertices] - SHIFT) @ rotations["ref"])[:, 0]
+    lateral = np.abs(side) > 1.0
+    from morphvq.workflow.evaluate import load_predictions
+
+    placed = load_predictions(tmp_path / "semi")
+    for target in ("direct", "mirrored"):
+        points = placed[target].points[-len(side) :]
+        target_x = ((points - SHIFT) @ rotations[target])[:, 0]
+        same_side = np.sign(target_x[lateral]) == np.sign(side[lateral])
+        assert same_side.mean() > 0.95, (target, same_side.mean())
