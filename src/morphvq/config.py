@@ -161,17 +161,16 @@ class LandmarkConfig:
     free_offset_spread: float = 0.00543  # "auto": offsets varying more than this stay free
     combine: str = "median"  # a name in matching.combine.COMBINERS
     n_templates: int = 30  # keep the 30 least distorted maps per target (0: all templates)
-    preselect: int = 0  # map only this many spectrally closest templates per target (0: all)
+    preselect: int = 30  # map only the 30 spectrally closest templates (0: all; measured)
     outlier_z: float = 3.5  # robust z-score above which a spread is flagged
     outlier_min: float = 0.0271  # template estimates closer than this are never flagged
     symmetry: str = "auto"  # "auto": fix left/right-swapped maps on symmetric bones; "off"
     # pose + deform the template onto the target: "auto" (symmetric bones), "on", "off"
     extrinsic: str = "auto"
-    extrinsic_keep: float = 0.5  # with extrinsic: keep this fraction of best-fitting templates
+    extrinsic_keep: float = 0.3  # with extrinsic: best-fitting fraction kept (measured)
     extrinsic_samples: int = 1000  # template samples that steer the non-rigid deformation
     extrinsic_widths: tuple[float, ...] = (0.2, 0.1, 0.05)  # deformation scales, coarse to fine
     rank_by_fit: bool = True  # with extrinsic: rank templates by the deformed fit, not the map
-    extrinsic_transfer: str = "map"  # with extrinsic: "map" (transfer on its images) or "warp"
     n_jobs: int = -1  # worker processes (scikit-learn: -1 all available cores, -2 all but one)
     random_state: int = 0
 
@@ -200,7 +199,6 @@ class LandmarkConfig:
                 "LandmarkConfig.n_templates, preselect and zoomout_samples must be >= 0 (0: all)"
             )
         _check_choice("extrinsic", self.extrinsic, ("auto", "on", "off"))
-        _check_choice("extrinsic_transfer", self.extrinsic_transfer, ("map", "warp"))
         if self.extrinsic_samples < 3:
             raise ConfigError(
                 f"LandmarkConfig.extrinsic_samples must be >= 3, got {self.extrinsic_samples}"

@@ -171,20 +171,6 @@ def test_extrinsic_refinement_lands_near_truth_and_ranks_templates_by_fit(specim
     )
 
 
-def test_extrinsic_warp_takes_the_deformed_templates_landmarks(specimens):
-    """``extrinsic_transfer="warp"`` lands near the truth too, by another route than "map"."""
-    items, operators = specimens
-    truth = items[4].landmarks.points
-    by_map = _fit(_estimator(extrinsic="on"), specimens).predict(_target(specimens, 4), exclude=4)
-    warp = _fit(_estimator(extrinsic="on", extrinsic_transfer="warp"), specimens)
-    by_warp = warp.predict(_target(specimens, 4), exclude=4)
-    assert np.linalg.norm(by_warp.points_mm - truth, axis=1).mean() < TOLERANCE_MM
-    kept = np.isfinite(by_warp.estimates[:, 0, 0])
-    assert not np.allclose(by_warp.estimates[kept], by_map.estimates[kept])
-    with pytest.raises(ValueError, match="extrinsic_transfer='tps' is not one of"):
-        _fit(_estimator(extrinsic_transfer="tps"), specimens)
-
-
 def test_preselect_bounds_the_templates_mapped_per_target(specimens):
     items, operators = specimens
     estimator = _fit(_estimator(preselect=2), specimens)

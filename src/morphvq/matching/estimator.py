@@ -155,10 +155,6 @@ class LandmarkTransfer(ParamsMixin):
         (:mod:`.extrinsic`). "auto": on bilaterally symmetric bones (where intrinsic maps
         fail most), off otherwise. Templates are then ranked by how well the deformed
         template fits the target, and the best ``extrinsic_keep`` fraction is combined.
-    extrinsic_transfer : {"map", "warp"}
-        With the extrinsic step, where each template's estimate comes from: "map", the
-        ``transfer`` method applied to the deformed template's images; "warp", the deformed
-        template's own landmarks (as template registration such as ALPACA does).
     preselect : int
         0 maps every template; otherwise only the ``preselect`` templates whose spectra
         (unit-area Laplacian eigenvalues) are closest to the target's, so the cost per target
@@ -190,8 +186,7 @@ class LandmarkTransfer(ParamsMixin):
         extrinsic_samples: int = 1000,
         extrinsic_widths: tuple = (0.2, 0.1, 0.05),
         rank_by_fit: bool = True,
-        extrinsic_keep: float = 0.5,
-        extrinsic_transfer: str = "map",
+        extrinsic_keep: float = 0.3,
     ) -> None:
         self.n_basis = n_basis
         self.fmap_lambda = fmap_lambda
@@ -209,7 +204,6 @@ class LandmarkTransfer(ParamsMixin):
         self.extrinsic_widths = extrinsic_widths
         self.rank_by_fit = rank_by_fit
         self.extrinsic_keep = extrinsic_keep
-        self.extrinsic_transfer = extrinsic_transfer
         self.max_neighbors = max_neighbors
         self.combine = combine
         self.n_templates = n_templates
@@ -239,7 +233,6 @@ class LandmarkTransfer(ParamsMixin):
             extrinsic_samples=config.extrinsic_samples,
             extrinsic_widths=tuple(config.extrinsic_widths),
             rank_by_fit=config.rank_by_fit,
-            extrinsic_transfer=config.extrinsic_transfer,
             max_neighbors=config.max_neighbors,
             combine=config.combine,
             n_templates=config.n_templates,
@@ -282,10 +275,6 @@ class LandmarkTransfer(ParamsMixin):
             raise ValueError(f"symmetry={self.symmetry!r} is not one of 'auto', 'off'")
         if self.extrinsic not in ("auto", "on", "off"):
             raise ValueError(f"extrinsic={self.extrinsic!r} is not one of 'auto', 'on', 'off'")
-        if self.extrinsic_transfer not in ("map", "warp"):
-            raise ValueError(
-                f"extrinsic_transfer={self.extrinsic_transfer!r} is not one of 'map', 'warp'"
-            )
 
     def fit(self, templates: Sequence[Specimen]) -> LandmarkTransfer:
         """Precompute everything per template.
@@ -342,12 +331,12 @@ class LandmarkTransfer(ParamsMixin):
 
     def _extrinsic_images(
         self, index: int, target: _Side, fmap: np.ndarray
-    ) -> tuple[np.ndarray, bool, float, np.ndarray]:
+    ) -> tuple[np.ndarray, bool, float]:
         """Target vertices of the template's query vertices after posing and deforming it.
 
-        Also returns whether the pose is mirrored, the deformed template's fit (mean distance
-        of its samples to the target surface relative to the size, a measure of how well this
-        template explains the target) and the deformed template's landmarks.
+        Also returns whether the pose is mirrored and the deformed template's fit (mean
+        distance of its samples to the target surface relative to the size, a measure of how
+        well this template explains the target).
         """
         side, template = self.sides_[index], self.templates_[index]
         result = extrinsic_fit(
@@ -363,7 +352,7 @@ class LandmarkTransfer(ParamsMixin):
             widths=tuple(self.extrinsic_widths),
         )
         image = result.images(template.query_vertices)
-        return image, result.mirrored, result.fit, result.deform(template.landmarks_mm)
+        return image, result.mirrored, result.fit
 
     def _spectral_ranking(self, target: _Side, templates: np.ndarray) -> np.ndarray:
         """Order of ``templates`` by distance of log-spectra to the target's (cheap, O(k))."""
@@ -409,7 +398,7 @@ class LandmarkTransfer(ParamsMixin):
         for i, fmap in zip(used, fmaps, strict=True):
             template = self.templates_[i]
             if extrinsic:
-                image, mirrored[i], fit, warped = self._extrinsic_images(i, target, fmap)
+                image, mirrored[i], fit = self._extrinsic_images(i, target, fmap)
             else:
                 image = self.matcher_.images(
                     fmap, self.sides_[i].spectral, target.spectral, template.query_vertices
@@ -423,15 +412,12 @@ class LandmarkTransfer(ParamsMixin):
                 ):
                     image = target.mirror[image]
                     mirrored[i] = True
-            if extrinsic and self.extrinsic_transfer == "warp":
-                estimates[i] = warped
-            else:
-                estimates[i] = transfer_landmarks(
-                    template,
-                    target.vertices_mm[image],
-                    self.transfer,
-                    target_tree=target.surface.tree,
-                )
+            estimates[i] = transfer_landmarks(
+                template,
+                target.vertices_mm[image],
+                self.transfer,
+                target_tree=target.surface.tree,
+            )
             # With the extrinsic refinement, the deformed template's fit ranks templates.
             map_error[i] = fit if extrinsic and self.rank_by_fit else orthogonality_error(fmap)
         free = estimates.copy()  # where the local fits put them, before any projection
