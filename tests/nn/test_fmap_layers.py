@@ -19,6 +19,7 @@ from morphvq.nn import (
     spectral_coefficients,
     to_tensors,
 )
+from morphvq.nn.fmap_layers import SampledBasis
 
 WKS = NetworkConfig(in_features="wks")
 
@@ -103,7 +104,16 @@ def test_soft_maps_of_a_shape_with_itself_are_near_identity(copy_pair, shape_set
     hat_12, hat_21 = soft_fmaps(lowpass, lowpass, sampled, sampled, alpha=200.0)
     assert hat_12.shape == (k, k)
     assert torch.allclose(hat_12, torch.eye(k), atol=0.15)
-    assert torch.allclose(hat_21, hat_12.T, atol=1e-4)  # same distances, transposed
+    # Same distances, transposed. Not to 1e-4: with a shape against itself the distances on
+    # the diagonal are float32 cancellations (|a|^2 + |b|^2 - 2ab), and the BLAS kernels of
+    # some CPUs round L @ L.T asymmetrically; alpha = 200 amplifies that to ~2e-3 here.
+    assert torch.allclose(hat_21, hat_12.T, atol=1e-2)
+    # The two directions are one computation with the roles swapped (distances away from 0).
+    other = lowpass.flip(0) + 0.05 * lowpass.std()
+    flipped = SampledBasis(sampled.indices.flip(0), sampled.basis.flip(0), sampled.pinv.flip(1))
+    a_12, a_21 = soft_fmaps(lowpass, other, sampled, flipped, alpha=200.0)
+    b_21, b_12 = soft_fmaps(other, lowpass, flipped, sampled, alpha=200.0)
+    assert torch.allclose(a_12, b_12, atol=1e-4) and torch.allclose(a_21, b_21, atol=1e-4)
 
 
 def test_pairwise_maps_cover_every_ordered_pair_once(train_operators, shape_settings):
