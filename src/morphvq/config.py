@@ -170,6 +170,7 @@ class LandmarkConfig:
     extrinsic_keep: float = 0.3  # with extrinsic: best-fitting fraction kept (measured)
     extrinsic_samples: int = 1000  # template samples that steer the non-rigid deformation
     extrinsic_widths: tuple[float, ...] = (0.2, 0.1, 0.05)  # deformation scales, coarse to fine
+    extrinsic_coverage: float = 0.5  # weight of the target pulling the template (0: one-way)
     rank_by_fit: bool = True  # with extrinsic: rank templates by the deformed fit, not the map
     n_jobs: int = -1  # worker processes (scikit-learn: -1 all available cores, -2 all but one)
     random_state: int = 0
@@ -212,6 +213,11 @@ class LandmarkConfig:
                 "fractions of the specimen size, each between 0 and 1"
             )
         object.__setattr__(self, "extrinsic_widths", tuple(float(w) for w in widths))
+        if not 0.0 <= self.extrinsic_coverage <= 10.0:
+            raise ConfigError(
+                f"LandmarkConfig.extrinsic_coverage={self.extrinsic_coverage!r} must be in "
+                "[0, 10] (0: the template only has to lie on the target)"
+            )
         if not 0.0 < self.extrinsic_keep <= 1.0:
             raise ConfigError(
                 f"LandmarkConfig.extrinsic_keep={self.extrinsic_keep!r} must be in (0, 1]"

@@ -147,6 +147,7 @@ def test_settings_come_from_the_landmark_config():
         "extrinsic": "on",
         "samples": config.extrinsic_samples,
         "widths": [0.3, 0.1],
+        "coverage": config.extrinsic_coverage,
     }
     assert settings.refines(None) and not DenseSettings().refines(None)
     with pytest.raises(ValueError, match="extrinsic='yes' is not one of"):
@@ -192,7 +193,15 @@ def _steps_one_by_one(fmap, source, source_vertices, target, target_vertices, tr
     if flipped_residual < SWITCH_RATIO * residual:
         pose, mirrored = flipped, True
     pose = similarity_icp(points, tree, target_vertices, pose)
-    warp = nonrigid_icp(points[:1000], tree, target_vertices, pose, size=size)
+    warp = nonrigid_icp(
+        points[:1000],
+        tree,
+        target_vertices,
+        pose,
+        size=size,
+        target_samples=target_vertices[target.samples.samples],
+        back_weight=0.5,
+    )
     fit = float(np.mean(tree.query(warp.apply(points))[0])) / size
     return warp, mirrored, fit
 

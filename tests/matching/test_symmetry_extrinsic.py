@@ -115,3 +115,28 @@ def test_icp_and_nonrigid_icp_bring_the_template_onto_the_target():
     deformed = np.mean(tree.query(warp.apply(samples))[0])
     assert deformed < rigid
     assert np.all(np.isfinite(warp.apply(template)))
+
+
+def test_backward_pulls_make_the_template_cover_a_longer_target():
+    """One-way closest points leave a template that already lies on the target as it is;
+    with the target pulling back, the short template stretches over the longer target."""
+    rng = np.random.default_rng(1)
+
+    def tube(length: float, n: int) -> np.ndarray:
+        angle = rng.uniform(0.0, 2.0 * np.pi, n)
+        return np.column_stack([np.cos(angle), np.sin(angle), rng.uniform(0.0, length, n)])
+
+    template, target = tube(10.0, 800), tube(14.0, 3000)
+    tree = cKDTree(target)
+    identity = Similarity(1.0, np.eye(3), np.zeros(3))
+    size = float(np.sqrt(2.0 * np.pi * 14.0))
+    one_way = nonrigid_icp(template, tree, target, identity, size=size)
+    both = nonrigid_icp(
+        template, tree, target, identity, size=size, target_samples=target[::3], back_weight=0.5
+    )
+    reach_one_way = one_way.apply(template)[:, 2].max()
+    reach_both = both.apply(template)[:, 2].max()
+    assert reach_one_way < 10.5
+    assert reach_both > 11.2  # (trimmed pulls: the farthest tenth of the target waits)
+    # Still on the tube's surface.
+    assert np.mean(tree.query(both.apply(template))[0]) < 0.1

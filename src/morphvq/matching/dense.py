@@ -46,12 +46,15 @@ class DenseSettings:
         Reference samples steering the non-rigid deformation.
     widths : tuple of float
         Deformation scales, coarse to fine, as fractions of the size.
+    coverage : float
+        Weight of the target's samples pulling the reference (0: one-way closest points).
     """
 
     symmetry: str = "auto"
     extrinsic: str = "auto"
     samples: int = 1000
     widths: tuple[float, ...] = (0.2, 0.1, 0.05)
+    coverage: float = 0.5
 
     def __post_init__(self) -> None:
         if self.symmetry not in ("auto", "off"):
@@ -68,6 +71,7 @@ class DenseSettings:
             extrinsic=config.extrinsic,
             samples=int(config.extrinsic_samples),
             widths=tuple(config.extrinsic_widths),
+            coverage=float(config.extrinsic_coverage),
         )
 
     def mirror(self, vertices: np.ndarray, seed: int) -> np.ndarray | None:
@@ -88,6 +92,7 @@ class DenseSettings:
             "extrinsic": self.extrinsic,
             "samples": int(self.samples),
             "widths": list(self.widths),
+            "coverage": self.coverage,
         }
 
 
@@ -195,6 +200,7 @@ def dense_correspondence(
             mirror=mirror,
             samples=int(settings.samples),
             widths=settings.widths,
+            coverage=settings.coverage,
         )
         return DenseCorrespondence(fmap, source, target, target_vertices, mirror, fit.mirrored, fit)
     mirrored = False

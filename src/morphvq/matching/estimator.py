@@ -155,6 +155,8 @@ class LandmarkTransfer(ParamsMixin):
         (:mod:`.extrinsic`). "auto": on bilaterally symmetric bones (where intrinsic maps
         fail most), off otherwise. Templates are then ranked by how well the deformed
         template fits the target, and the best ``extrinsic_keep`` fraction is combined.
+        ``extrinsic_samples``, ``extrinsic_widths`` and ``extrinsic_coverage`` (how strongly
+        the target's samples pull the template, 0: one-way) are :func:`.extrinsic_fit`'s.
     preselect : int
         0 maps every template; otherwise only the ``preselect`` templates whose spectra
         (unit-area Laplacian eigenvalues) are closest to the target's, so the cost per target
@@ -185,6 +187,7 @@ class LandmarkTransfer(ParamsMixin):
         preselect: int = 0,
         extrinsic_samples: int = 1000,
         extrinsic_widths: tuple = (0.2, 0.1, 0.05),
+        extrinsic_coverage: float = 0.5,
         rank_by_fit: bool = True,
         extrinsic_keep: float = 0.3,
     ) -> None:
@@ -202,6 +205,7 @@ class LandmarkTransfer(ParamsMixin):
         self.preselect = preselect
         self.extrinsic_samples = extrinsic_samples
         self.extrinsic_widths = extrinsic_widths
+        self.extrinsic_coverage = extrinsic_coverage
         self.rank_by_fit = rank_by_fit
         self.extrinsic_keep = extrinsic_keep
         self.max_neighbors = max_neighbors
@@ -232,6 +236,7 @@ class LandmarkTransfer(ParamsMixin):
             extrinsic_keep=config.extrinsic_keep,
             extrinsic_samples=config.extrinsic_samples,
             extrinsic_widths=tuple(config.extrinsic_widths),
+            extrinsic_coverage=config.extrinsic_coverage,
             rank_by_fit=config.rank_by_fit,
             max_neighbors=config.max_neighbors,
             combine=config.combine,
@@ -350,6 +355,7 @@ class LandmarkTransfer(ParamsMixin):
             mirror=target.mirror,
             samples=int(self.extrinsic_samples),
             widths=tuple(self.extrinsic_widths),
+            coverage=float(self.extrinsic_coverage),
         )
         image = result.images(template.query_vertices)
         return image, result.mirrored, result.fit

@@ -132,14 +132,24 @@ def nonrigid_icp(
     steps_per_width: int = 3,
     regularisation: float = 1.0,
     keep: float = 0.9,
+    target_samples: np.ndarray | None = None,
+    back_weight: float = 0.5,
 ) -> NonRigidWarp:
     """Smoothly deform the posed ``source`` samples onto the target surface.
 
     At each width (fraction of ``size``) the displacement to the closest target points is
     smoothed by Gaussian RBF ridge regression centred on the current samples; the trimmed
     ``1 - keep`` farthest pairs (parts absent from the target) do not pull.
+
+    With ``target_samples`` the fit is symmetric: each target sample also pulls its nearest
+    deformed source sample (weight ``back_weight`` against the sample's own pull). One-way
+    closest points only ask the template to lie *on* the target, so a part of the target
+    that no template sample is near (a longer snout, a wider arch) pulls nothing and the
+    template folds onto the nearest surface instead; the backward pulls make it *cover* the
+    target. Skull leave-one-out, 7 targets, WKS: 0.247 -> 0.230 mm (RESULTS.md).
     """
     moved = similarity.apply(source)
+    back = None if target_samples is None else np.asarray(target_samples, dtype=np.float64)
     centres, used_widths, coefficients = [], [], []
     for fraction in widths:
         width = fraction * size
@@ -147,6 +157,10 @@ def nonrigid_icp(
             distance, nearest = target_tree.query(moved)
             residual = target_points[nearest] - moved
             weight = (distance <= np.quantile(distance, keep)).astype(np.float64)
+            if back is not None and back_weight > 0:
+                residual, weight = _with_backward_pulls(
+                    moved, residual, weight, back, keep, back_weight
+                )
             kernel = _kernel(moved, moved, width)
             # Weighted ridge: (W K + lambda I) c = W r; trimmed pairs only follow their neighbours.
             system = weight[:, None] * kernel + regularisation * np.eye(len(moved))
@@ -156,6 +170,40 @@ def nonrigid_icp(
             coefficients.append(coefficient)
             moved = moved + kernel @ coefficient
     return NonRigidWarp(similarity, tuple(centres), tuple(used_widths), tuple(coefficients))
+
+
+def _with_backward_pulls(
+    moved: np.ndarray,
+    forward: np.ndarray,
+    forward_weight: np.ndarray,
+    back: np.ndarray,
+    keep: float,
+    back_weight: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Blend each sample's forward pull with the mean pull of the target samples nearest it.
+
+    The trimmed ``1 - keep`` farthest target samples (parts absent from the source) do not
+    pull. Returns the blended residuals and the per-sample weights of the ridge fit.
+    """
+    distance, owner = cKDTree(moved).query(back)
+    pulls = (distance <= np.quantile(distance, keep)).astype(np.float64)
+    count = np.bincount(owner, weights=pulls, minlength=len(moved))
+    total = np.stack(
+        [
+            np.bincount(owner, weights=pulls * (back[:, k] - moved[owner, k]), minlength=len(moved))
+            for k in range(3)
+        ],
+        axis=1,
+    )
+    pulled = count > 0
+    backward = np.zeros_like(moved)
+    backward[pulled] = total[pulled] / count[pulled, None]
+    back_w = back_weight * pulled
+    weight = forward_weight + back_w
+    blended = (forward_weight[:, None] * forward + back_w[:, None] * backward) / np.maximum(
+        weight, 1e-12
+    )[:, None]
+    return blended, weight
 
 
 def oriented_pose(
@@ -239,6 +287,7 @@ def extrinsic_fit(
     mirror: np.ndarray | None = None,
     samples: int = 1000,
     widths: tuple[float, ...] = (0.2, 0.1, 0.05),
+    coverage: float = 0.5,
 ) -> ExtrinsicFit:
     """Pose the source onto the target with ``fmap``'s correspondences, then deform it.
 
@@ -257,6 +306,8 @@ def extrinsic_fit(
     mirror : (n_target,) int, the target's mirror vertex map; None: not symmetric
     samples : int, centres of the non-rigid deformation (its cost is cubic in them)
     widths : tuple of float
+    coverage : float, weight of the target's ZoomOut samples pulling the template
+        (:func:`nonrigid_icp`'s ``back_weight``); 0: one-way closest points
     """
     source_vertices = np.asarray(source_vertices, dtype=np.float64)
     target_vertices = np.asarray(target_vertices, dtype=np.float64)
@@ -272,6 +323,8 @@ def extrinsic_fit(
         pose,
         size=size,
         widths=tuple(widths),
+        target_samples=target_vertices[target.samples.samples] if coverage > 0 else None,
+        back_weight=float(coverage),
     )
     fit = float(np.mean(target_tree.query(warp.apply(points))[0])) / size
     return ExtrinsicFit(warp, mirrored, fit, source_vertices, target_tree)
