@@ -171,6 +171,7 @@ class LandmarkConfig:
     extrinsic_samples: int = 1000  # template samples that steer the non-rigid deformation
     extrinsic_widths: tuple[float, ...] = (0.2, 0.1, 0.05)  # deformation scales, coarse to fine
     extrinsic_coverage: float = 0.5  # weight of the target pulling the template (0: one-way)
+    extrinsic_steps: int = 6  # closest-point updates per deformation width (measured)
     rank_by_fit: bool = True  # with extrinsic: rank templates by the deformed fit, not the map
     n_jobs: int = -1  # worker processes (scikit-learn: -1 all available cores, -2 all but one)
     random_state: int = 0
@@ -200,6 +201,10 @@ class LandmarkConfig:
                 "LandmarkConfig.n_templates, preselect and zoomout_samples must be >= 0 (0: all)"
             )
         _check_choice("extrinsic", self.extrinsic, ("auto", "on", "off"))
+        if self.extrinsic_steps < 1:
+            raise ConfigError(
+                f"LandmarkConfig.extrinsic_steps must be >= 1, got {self.extrinsic_steps}"
+            )
         if self.extrinsic_samples < 3:
             raise ConfigError(
                 f"LandmarkConfig.extrinsic_samples must be >= 3, got {self.extrinsic_samples}"

@@ -40,6 +40,8 @@ from morphvq.errors import ConfigError
         (LandmarkConfig, {"extrinsic_widths": [0.2, 5.0]}, "extrinsic_widths"),
         (LandmarkConfig, {"extrinsic_widths": []}, "non-empty list"),
         (LandmarkConfig, {"extrinsic_samples": 1}, "extrinsic_samples must be >= 3"),
+        (LandmarkConfig, {"extrinsic_steps": 0}, "extrinsic_steps must be >= 1"),
+        (LandmarkConfig, {"extrinsic_coverage": -1.0}, "extrinsic_coverage=-1.0 must be in"),
         (LandmarkConfig, {"rank_by_fit": "yes"}, "rank_by_fit must be true or false"),
         (RunConfig, {"landmark": {"n_templates": -1}}, "landmark: LandmarkConfig.n_templates"),
         (RunConfig, {"training": {}}, "unknown key(s) ['training']"),

@@ -14,6 +14,7 @@ from morphvq.io.landmarks import LandmarkSet
 from morphvq.matching.dense import DenseSettings, dense_correspondence
 from morphvq.matching.estimator import LandmarkTransfer
 from morphvq.matching.extrinsic import (
+    coverage_samples,
     extrinsic_fit,
     nonrigid_icp,
     robust_similarity,
@@ -148,6 +149,7 @@ def test_settings_come_from_the_landmark_config():
         "samples": config.extrinsic_samples,
         "widths": [0.3, 0.1],
         "coverage": config.extrinsic_coverage,
+        "steps": config.extrinsic_steps,
     }
     assert settings.refines(None) and not DenseSettings().refines(None)
     with pytest.raises(ValueError, match="extrinsic='yes' is not one of"):
@@ -199,7 +201,8 @@ def _steps_one_by_one(fmap, source, source_vertices, target, target_vertices, tr
         target_vertices,
         pose,
         size=size,
-        target_samples=target_vertices[target.samples.samples],
+        steps_per_width=6,
+        target_samples=coverage_samples(target_vertices),
         back_weight=0.5,
     )
     fit = float(np.mean(tree.query(warp.apply(points))[0])) / size

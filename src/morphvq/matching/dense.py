@@ -48,6 +48,8 @@ class DenseSettings:
         Deformation scales, coarse to fine, as fractions of the size.
     coverage : float
         Weight of the target's samples pulling the reference (0: one-way closest points).
+    steps : int
+        Closest-point updates per deformation width.
     """
 
     symmetry: str = "auto"
@@ -55,6 +57,7 @@ class DenseSettings:
     samples: int = 1000
     widths: tuple[float, ...] = (0.2, 0.1, 0.05)
     coverage: float = 0.5
+    steps: int = 6
 
     def __post_init__(self) -> None:
         if self.symmetry not in ("auto", "off"):
@@ -72,6 +75,7 @@ class DenseSettings:
             samples=int(config.extrinsic_samples),
             widths=tuple(config.extrinsic_widths),
             coverage=float(config.extrinsic_coverage),
+            steps=int(config.extrinsic_steps),
         )
 
     def mirror(self, vertices: np.ndarray, seed: int) -> np.ndarray | None:
@@ -93,6 +97,7 @@ class DenseSettings:
             "samples": int(self.samples),
             "widths": list(self.widths),
             "coverage": self.coverage,
+            "steps": self.steps,
         }
 
 
@@ -201,6 +206,7 @@ def dense_correspondence(
             samples=int(settings.samples),
             widths=settings.widths,
             coverage=settings.coverage,
+            steps=settings.steps,
         )
         return DenseCorrespondence(fmap, source, target, target_vertices, mirror, fit.mirrored, fit)
     mirrored = False

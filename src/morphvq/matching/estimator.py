@@ -155,8 +155,9 @@ class LandmarkTransfer(ParamsMixin):
         (:mod:`.extrinsic`). "auto": on bilaterally symmetric bones (where intrinsic maps
         fail most), off otherwise. Templates are then ranked by how well the deformed
         template fits the target, and the best ``extrinsic_keep`` fraction is combined.
-        ``extrinsic_samples``, ``extrinsic_widths`` and ``extrinsic_coverage`` (how strongly
-        the target's samples pull the template, 0: one-way) are :func:`.extrinsic_fit`'s.
+        ``extrinsic_samples``, ``extrinsic_widths``, ``extrinsic_coverage`` (how strongly
+        the target's samples pull the template, 0: one-way) and ``extrinsic_steps`` are
+        :func:`.extrinsic_fit`'s.
     preselect : int
         0 maps every template; otherwise only the ``preselect`` templates whose spectra
         (unit-area Laplacian eigenvalues) are closest to the target's, so the cost per target
@@ -188,6 +189,7 @@ class LandmarkTransfer(ParamsMixin):
         extrinsic_samples: int = 1000,
         extrinsic_widths: tuple = (0.2, 0.1, 0.05),
         extrinsic_coverage: float = 0.5,
+        extrinsic_steps: int = 6,
         rank_by_fit: bool = True,
         extrinsic_keep: float = 0.3,
     ) -> None:
@@ -206,6 +208,7 @@ class LandmarkTransfer(ParamsMixin):
         self.extrinsic_samples = extrinsic_samples
         self.extrinsic_widths = extrinsic_widths
         self.extrinsic_coverage = extrinsic_coverage
+        self.extrinsic_steps = extrinsic_steps
         self.rank_by_fit = rank_by_fit
         self.extrinsic_keep = extrinsic_keep
         self.max_neighbors = max_neighbors
@@ -237,6 +240,7 @@ class LandmarkTransfer(ParamsMixin):
             extrinsic_samples=config.extrinsic_samples,
             extrinsic_widths=tuple(config.extrinsic_widths),
             extrinsic_coverage=config.extrinsic_coverage,
+            extrinsic_steps=config.extrinsic_steps,
             rank_by_fit=config.rank_by_fit,
             max_neighbors=config.max_neighbors,
             combine=config.combine,
@@ -356,6 +360,7 @@ class LandmarkTransfer(ParamsMixin):
             samples=int(self.extrinsic_samples),
             widths=tuple(self.extrinsic_widths),
             coverage=float(self.extrinsic_coverage),
+            steps=int(self.extrinsic_steps),
         )
         image = result.images(template.query_vertices)
         return image, result.mirrored, result.fit

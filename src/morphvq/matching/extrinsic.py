@@ -32,6 +32,7 @@ __all__ = [
     "nonrigid_icp",
     "ExtrinsicFit",
     "oriented_pose",
+    "coverage_samples",
     "extrinsic_fit",
 ]
 
@@ -146,7 +147,8 @@ def nonrigid_icp(
     closest points only ask the template to lie *on* the target, so a part of the target
     that no template sample is near (a longer snout, a wider arch) pulls nothing and the
     template folds onto the nearest surface instead; the backward pulls make it *cover* the
-    target. Skull leave-one-out, 7 targets, WKS: 0.247 -> 0.230 mm (RESULTS.md).
+    target. Skull leave-one-out, 7 targets, WKS: 0.247 -> 0.221 mm with 6 steps per width
+    (RESULTS.md, "Extrinsic step").
     """
     moved = similarity.apply(source)
     back = None if target_samples is None else np.asarray(target_samples, dtype=np.float64)
@@ -275,6 +277,13 @@ class ExtrinsicFit:
         return self.warp.apply(self.source_vertices)
 
 
+def coverage_samples(vertices: np.ndarray, count: int = 3000, seed: int = 0) -> np.ndarray:
+    """The target points that pull the template back: ``count`` vertices, seeded (0: every
+    call on the same mesh picks the same ones)."""
+    rng = np.random.default_rng(seed)
+    return vertices[rng.choice(len(vertices), min(int(count), len(vertices)), replace=False)]
+
+
 def extrinsic_fit(
     fmap: np.ndarray,
     source: SpectralShape,
@@ -288,6 +297,7 @@ def extrinsic_fit(
     samples: int = 1000,
     widths: tuple[float, ...] = (0.2, 0.1, 0.05),
     coverage: float = 0.5,
+    steps: int = 6,
 ) -> ExtrinsicFit:
     """Pose the source onto the target with ``fmap``'s correspondences, then deform it.
 
@@ -306,8 +316,9 @@ def extrinsic_fit(
     mirror : (n_target,) int, the target's mirror vertex map; None: not symmetric
     samples : int, centres of the non-rigid deformation (its cost is cubic in them)
     widths : tuple of float
-    coverage : float, weight of the target's ZoomOut samples pulling the template
+    coverage : float, weight of the target's points (:func:`coverage_samples`) pulling the template
         (:func:`nonrigid_icp`'s ``back_weight``); 0: one-way closest points
+    steps : int, closest-point updates per width (:func:`nonrigid_icp`'s ``steps_per_width``)
     """
     source_vertices = np.asarray(source_vertices, dtype=np.float64)
     target_vertices = np.asarray(target_vertices, dtype=np.float64)
@@ -323,7 +334,8 @@ def extrinsic_fit(
         pose,
         size=size,
         widths=tuple(widths),
-        target_samples=target_vertices[target.samples.samples] if coverage > 0 else None,
+        steps_per_width=int(steps),
+        target_samples=coverage_samples(target_vertices) if coverage > 0 else None,
         back_weight=float(coverage),
     )
     fit = float(np.mean(target_tree.query(warp.apply(points))[0])) / size

@@ -1,0 +1,35 @@
+"""Cache: fitted estimator sides + fmaps for chosen targets (WKS)."""
+import pickle, sys, time
+import numpy as np
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+from _workdirs import CACHE
+from morphvq.workflow.workdir import WorkDir
+from morphvq.workflow.descriptors import DescriptorSource
+from morphvq.matching.estimator import LandmarkTransfer
+from morphvq.matching.specimen import Specimen
+from morphvq.io.landmarks import read_landmarks
+from morphvq.config import LandmarkConfig
+from pathlib import Path
+
+SK = Path(__file__).resolve().parents[3] / "shared" / "data" / "mouse_skull"
+work = WorkDir(CACHE / "work_skull12000").load()
+model = None
+tag = "wks"
+source = DescriptorSource(work, model)
+ids = sorted(work.specimen_ids())
+specs = []
+for sid in ids:
+    ops = work.operators(sid); mesh = work.mesh(sid)
+    lm = read_landmarks(SK / "landmarks" / f"{sid}.mrk.json")
+    specs.append(Specimen(sid, ops, mesh.vertices, mesh.faces, source.get(sid, ops), lm))
+est = LandmarkTransfer.from_config(LandmarkConfig()).fit(specs)
+print("size", est.size_)
+out = {}
+t0 = time.time()
+for t in range(len(ids)):
+    target = est._as_target(t)
+    used = [i for i in range(len(ids)) if i != t]
+    fmaps = est.matcher_.fmaps([est.sides_[i].spectral for i in used], target.spectral)
+    out[ids[t]] = dict(mirror=target.mirror, fmaps=dict(zip(used, fmaps)))
+    print(ids[t], time.time() - t0, flush=True)
+pickle.dump(dict(ids=ids, est=est, out=out), open(CACHE / f"probe_{tag}.pkl", "wb"))
