@@ -1,9 +1,17 @@
 """Run a variant of the extrinsic step on targets; store all-template estimates + fit."""
-import pickle, sys, time, json, importlib
-import numpy as np
+
+import importlib
+import json
+import pickle
+import sys
+import time
 from multiprocessing import Pool
-import morphvq.matching.estimator as E
 from pathlib import Path
+
+import numpy as np
+
+import morphvq.matching.estimator as E
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _workdirs import CACHE
@@ -24,23 +32,42 @@ E.extrinsic_fit = V.make(variant, params)
 if "radius" in params:
     lr, pr = params["radius"]
     est.set_params(local_radius=lr, patch_radius=pr)
-    est.templates_ = [E.TemplateLandmarks.build(s.surface.vertices, s.surface.faces, t.landmarks_mm,
-        lr * est.size_, est.max_neighbors, est.random_state, patch_radius_mm=pr * est.size_)
-        for s, t in zip(est.sides_, est.templates_)]
+    est.templates_ = [
+        E.TemplateLandmarks.build(
+            s.surface.vertices,
+            s.surface.faces,
+            t.landmarks_mm,
+            lr * est.size_,
+            est.max_neighbors,
+            est.random_state,
+            patch_radius_mm=pr * est.size_,
+        )
+        for s, t in zip(est.sides_, est.templates_, strict=True)
+    ]
 
 SURF = {}
+
+
 class SurfaceTree:
     def __init__(self, surface):
         self.surface = surface
+
     def query(self, points):
         closest, _, dist = self.surface.project(points)
         self.data = closest
         return dist, np.arange(len(points))
+
+
 if params.get("surface_icp"):
     _orig = E.transfer_landmarks
+
     def _patched(template, mapped, transfer, target_tree=None, **kw):
-        return _orig(template, mapped, transfer, target_tree=SurfaceTree(SURF[id(target_tree)]), **kw)
+        return _orig(
+            template, mapped, transfer, target_tree=SurfaceTree(SURF[id(target_tree)]), **kw
+        )
+
     E.transfer_landmarks = _patched
+
 
 def one(sid):
     t = ids.index(sid)
@@ -49,6 +76,7 @@ def one(sid):
     SURF[id(side.surface.tree)] = side.surface
     p = est._predict_side(side, t)
     return sid, p.estimates, p.map_error, p.mirrored
+
 
 t0 = time.time()
 with Pool(2) as pool:

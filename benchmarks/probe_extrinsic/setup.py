@@ -1,15 +1,20 @@
 """Cache: fitted estimator sides + fmaps for chosen targets (WKS)."""
-import pickle, sys, time
-import numpy as np
+
+import pickle
+import sys
+import time
+
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+from pathlib import Path
+
 from _workdirs import CACHE
-from morphvq.workflow.workdir import WorkDir
-from morphvq.workflow.descriptors import DescriptorSource
+
+from morphvq.config import LandmarkConfig
+from morphvq.io.landmarks import read_landmarks
 from morphvq.matching.estimator import LandmarkTransfer
 from morphvq.matching.specimen import Specimen
-from morphvq.io.landmarks import read_landmarks
-from morphvq.config import LandmarkConfig
-from pathlib import Path
+from morphvq.workflow.descriptors import DescriptorSource
+from morphvq.workflow.workdir import WorkDir
 
 SK = Path(__file__).resolve().parents[3] / "shared" / "data" / "mouse_skull"
 work = WorkDir(CACHE / "work_skull12000").load()
@@ -19,7 +24,8 @@ source = DescriptorSource(work, model)
 ids = sorted(work.specimen_ids())
 specs = []
 for sid in ids:
-    ops = work.operators(sid); mesh = work.mesh(sid)
+    ops = work.operators(sid)
+    mesh = work.mesh(sid)
     lm = read_landmarks(SK / "landmarks" / f"{sid}.mrk.json")
     specs.append(Specimen(sid, ops, mesh.vertices, mesh.faces, source.get(sid, ops), lm))
 est = LandmarkTransfer.from_config(LandmarkConfig()).fit(specs)
@@ -30,6 +36,6 @@ for t in range(len(ids)):
     target = est._as_target(t)
     used = [i for i in range(len(ids)) if i != t]
     fmaps = est.matcher_.fmaps([est.sides_[i].spectral for i in used], target.spectral)
-    out[ids[t]] = dict(mirror=target.mirror, fmaps=dict(zip(used, fmaps)))
+    out[ids[t]] = dict(mirror=target.mirror, fmaps=dict(zip(used, fmaps, strict=True)))
     print(ids[t], time.time() - t0, flush=True)
 pickle.dump(dict(ids=ids, est=est, out=out), open(CACHE / f"probe_{tag}.pkl", "wb"))
