@@ -25,48 +25,21 @@ def bidir_icp(
     back_weight=0.5,
     seed=0,
 ):
-    moved = similarity.apply(source)
-    rng = np.random.default_rng(seed)
-    back = target_points[
-        rng.choice(len(target_points), min(n_back, len(target_points)), replace=False)
-    ]
-    centres, used_widths, coefficients = [], [], []
-    for fraction in widths:
-        width = fraction * size
-        for _ in range(steps_per_width):
-            distance, nearest = tree.query(moved)
-            forward = target_points[nearest] - moved
-            fw = (distance <= np.quantile(distance, keep)).astype(float)
-            # backward: each target sample pulls its nearest moved sample
-            bd, bn = cKDTree(moved).query(back)
-            bw = (bd <= np.quantile(bd, keep)).astype(float)
-            count = np.bincount(bn, weights=bw, minlength=len(moved))
-            pull = np.stack(
-                [
-                    np.bincount(bn, weights=bw * (back[:, k] - moved[bn, k]), minlength=len(moved))
-                    for k in range(3)
-                ],
-                1,
-            )
-            has = count > 0
-            backward = np.zeros_like(moved)
-            backward[has] = pull[has] / count[has, None]
-            wb = back_weight * has
-            weight = fw + wb
-            residual = np.where(
-                weight[:, None] > 0,
-                (fw[:, None] * forward + wb[:, None] * backward)
-                / np.maximum(weight, 1e-12)[:, None],
-                0,
-            )
-            kernel = _kernel(moved, moved, width)
-            system = weight[:, None] * kernel + regularisation * np.eye(len(moved))
-            coefficient = np.linalg.solve(system, weight[:, None] * residual)
-            centres.append(moved.copy())
-            used_widths.append(width)
-            coefficients.append(coefficient)
-            moved = moved + kernel @ coefficient
-    return NonRigidWarp(similarity, tuple(centres), tuple(used_widths), tuple(coefficients))
+    """Two-way non-rigid ICP: the package's ``nonrigid_icp`` with seeded target points pulling
+    back (this probe's variant became that function; it is called here so they stay one)."""
+    return X.nonrigid_icp(
+        source,
+        tree,
+        target_points,
+        similarity,
+        size,
+        widths=widths,
+        steps_per_width=steps_per_width,
+        regularisation=regularisation,
+        keep=keep,
+        target_samples=X.coverage_samples(target_points, n_back, seed),
+        back_weight=back_weight,
+    )
 
 
 def cpd(

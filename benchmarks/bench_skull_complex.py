@@ -1,0 +1,82 @@
+"""Left/right swaps with and without the network's complex (orientation-aware) branch.
+
+Usage: python benchmarks/bench_skull_complex.py   (after bench_skull.py, which prepares the
+skulls and trains ``cache/models/skull12000.pt`` with the default losses)
+
+Trains a second skull model with ``complex_orthogonality: 0`` (no complex functional map in
+the loss), then landmarks every skull from the other 20 with the intrinsic map only
+(``symmetry: off``: no mirror check, no extrinsic step), so that only the descriptors decide
+the side. Compare with bench_skull.py's "intrinsic only" rows (default model, WKS).
+Writes ``results/skull_complex_branch.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from _common import ROOT, commit, machine, write_json
+from _workdirs import CACHE
+
+from morphvq.config import LandmarkConfig, TrainConfig, config_to_dict
+from morphvq.evaluation.symmetry import bilateral_partners, swapped_landmarks
+from morphvq.io.landmarks import read_landmarks
+from morphvq.workflow.evaluate import evaluate_folder, load_predictions
+from morphvq.workflow.landmark import landmark_workdir
+from morphvq.workflow.train import train_workdir
+
+SKULLS = ROOT.parent / "shared" / "data" / "mouse_skull"
+
+
+def main() -> None:
+    work = CACHE / "work_skull12000"
+    if not (SKULLS / "meshes").is_dir() or not work.is_dir():
+        print("skull data or the prepared skull folder (bench_skull.py) not found; skipping")
+        return
+    model = CACHE / "models" / "skull12000_nocomplex.pt"
+    defaults = TrainConfig()
+    config = dataclasses.replace(
+        defaults, losses=dataclasses.replace(defaults.losses, complex_orthogonality=0.0)
+    )
+    started = time.perf_counter()
+    if not model.exists():
+        train_workdir(work, model, config)
+    train_seconds = time.perf_counter() - started
+    truth_dir = SKULLS / "landmarks"
+    truth = {p.name.split(".")[0]: read_landmarks(p) for p in sorted(truth_dir.glob("*.mrk.json"))}
+    partner = bilateral_partners([lm.points for lm in truth.values()])
+    label = "learned, no complex branch, intrinsic only"
+    folder = CACHE / "skull" / "no_complex_intrinsic"
+    started = time.perf_counter()
+    landmark_workdir(
+        work, truth_dir, folder, model_path=model, config=LandmarkConfig(symmetry="off")
+    )
+    landmark_seconds = time.perf_counter() - started
+    result = evaluate_folder(folder, truth_dir, folder / "report", method_name=label).results[label]
+    predicted = load_predictions(folder)
+    ids = list(result.specimen_ids)
+    swaps = swapped_landmarks(
+        np.stack([predicted[s].points for s in ids]),
+        np.stack([truth[s].points for s in ids]),
+        partner,
+    )
+    payload = {
+        "method": label,
+        "alpaca_rmse_mm": result.alpaca_rmse_mm,
+        "mean_rmse_mm": result.mean_mm,
+        "lr_swaps": int(swaps.sum()),
+        "n_bilateral_landmarks": int(np.count_nonzero(partner != np.arange(len(partner)))),
+        "n_targets": result.n_specimens,
+        "seconds": {"train": train_seconds, "landmark": landmark_seconds},
+        "train_config": config_to_dict(config),
+        "commit": commit(),
+        "machine": machine(),
+        "command": "python benchmarks/bench_skull_complex.py",
+    }
+    write_json("skull_complex_branch", payload)
+    print(payload)
+
+
+if __name__ == "__main__":
+    main()
