@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 from .extrinsic import ExtrinsicFit, extrinsic_fit, oriented_pose
 from .pointmaps import fmap_to_p2p
 from .spectral import SpectralMatcher, SpectralShape
-from .symmetry import find_mirror
+from .symmetry import mirror_vertex_map
 
 __all__ = ["DenseSettings", "DenseCorrespondence", "dense_correspondence"]
 
@@ -80,10 +80,7 @@ class DenseSettings:
 
     def mirror(self, vertices: np.ndarray, seed: int) -> np.ndarray | None:
         """The target's mirror vertex map, or None (not symmetric, or ``symmetry="off"``)."""
-        if self.symmetry != "auto":
-            return None
-        found = find_mirror(np.asarray(vertices, dtype=np.float64), random_state=int(seed))
-        return None if found is None else found.vertex_map
+        return mirror_vertex_map(vertices, self.symmetry, seed)
 
     def refines(self, mirror: np.ndarray | None) -> bool:
         """Whether the extrinsic step runs for a target with this mirror map."""

@@ -38,7 +38,7 @@ from .quality import orthogonality_error, quality_weights
 from .specimen import Specimen
 from .spectral import SpectralMatcher, SpectralShape
 from .surface import MeshSurface
-from .symmetry import choose_orientation, find_mirror
+from .symmetry import choose_orientation, mirror_vertex_map
 from .transfer import TemplateLandmarks, check_transfer, transfer_landmarks
 
 __all__ = ["LandmarkTransfer", "LandmarkPrediction", "LeaveOneOutResult", "Specimen"]
@@ -265,10 +265,7 @@ class LandmarkTransfer(ParamsMixin):
         )
 
     def _side(self, specimen: Specimen, seed: int, as_target: bool = False) -> _Side:
-        mirror = None
-        if as_target and self.symmetry == "auto":
-            found = find_mirror(specimen.vertices, random_state=seed)
-            mirror = None if found is None else found.vertex_map
+        mirror = mirror_vertex_map(specimen.vertices, self.symmetry, seed) if as_target else None
         return _Side(
             spectral=self.matcher_.shape(specimen.operators, specimen.descriptors, seed),
             vertices_mm=np.asarray(specimen.vertices, dtype=np.float64),
@@ -383,8 +380,8 @@ class LandmarkTransfer(ParamsMixin):
         side = self.sides_[index]
         if self.symmetry != "auto" or side.mirror is not None:
             return side
-        found = find_mirror(side.vertices_mm, random_state=int(self.random_state) + index)
-        return side if found is None else dataclasses.replace(side, mirror=found.vertex_map)
+        mirror = mirror_vertex_map(side.vertices_mm, self.symmetry, int(self.random_state) + index)
+        return side if mirror is None else dataclasses.replace(side, mirror=mirror)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "sides_"):

@@ -17,7 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["MirrorMap", "find_mirror", "rigid_fit", "similarity_residual", "choose_orientation"]
+__all__ = [
+    "MirrorMap",
+    "find_mirror",
+    "mirror_vertex_map",
+    "rigid_fit",
+    "similarity_residual",
+    "choose_orientation",
+]
 
 # A reflection whose ICP residual (median distance to the nearest vertex) is under this
 # fraction of the RMS radius counts as a symmetry. Measured at 12k vertices: the 21 mouse
@@ -106,6 +113,20 @@ def find_mirror(
         return None
     _, vertex_map = tree.query(centred @ linear + shift)
     return MirrorMap(np.asarray(vertex_map, dtype=np.int64), np.asarray(normal), residual)
+
+
+def mirror_vertex_map(
+    vertices: np.ndarray, symmetry: str = "auto", random_state: int = 0
+) -> np.ndarray | None:
+    """The mirror vertex of each vertex, or None: not symmetric, or ``symmetry`` "off".
+
+    The one place that turns the ``symmetry`` option into a mirror map (landmarking and
+    dense correspondence both ask it).
+    """
+    if symmetry != "auto":
+        return None
+    found = find_mirror(vertices, random_state=int(random_state))
+    return None if found is None else found.vertex_map
 
 
 def similarity_residual(source: np.ndarray, target: np.ndarray) -> np.ndarray:
