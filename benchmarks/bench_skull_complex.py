@@ -6,7 +6,8 @@ skulls and trains ``cache/models/skull12000.pt`` with the default losses)
 Trains a second skull model with ``complex_orthogonality: 0`` (no complex functional map in
 the loss), then landmarks every skull from the other 20 with the intrinsic map only
 (``symmetry: off``: no mirror check, no extrinsic step), so that only the descriptors decide
-the side. Compare with bench_skull.py's "intrinsic only" rows (default model, WKS).
+the side, and with the default path (mirror check + extrinsic step). Compare with
+bench_skull.py's rows (default model, WKS).
 Writes ``results/skull_complex_branch.json``.
 """
 
@@ -46,29 +47,38 @@ def main() -> None:
     truth_dir = SKULLS / "landmarks"
     truth = {p.name.split(".")[0]: read_landmarks(p) for p in sorted(truth_dir.glob("*.mrk.json"))}
     partner = bilateral_partners([lm.points for lm in truth.values()])
-    label = "learned, no complex branch, intrinsic only"
-    folder = CACHE / "skull" / "no_complex_intrinsic"
-    started = time.perf_counter()
-    landmark_workdir(
-        work, truth_dir, folder, model_path=model, config=LandmarkConfig(symmetry="off")
-    )
-    landmark_seconds = time.perf_counter() - started
-    result = evaluate_folder(folder, truth_dir, folder / "report", method_name=label).results[label]
-    predicted = load_predictions(folder)
-    ids = list(result.specimen_ids)
-    swaps = swapped_landmarks(
-        np.stack([predicted[s].points for s in ids]),
-        np.stack([truth[s].points for s in ids]),
-        partner,
-    )
+    rows = {}
+    for symmetry, label in (
+        ("off", "learned, no complex branch, intrinsic only"),
+        ("auto", "learned, no complex branch, default path"),
+    ):
+        folder = CACHE / "skull" / f"no_complex_{symmetry}"
+        started = time.perf_counter()
+        landmark_workdir(
+            work, truth_dir, folder, model_path=model, config=LandmarkConfig(symmetry=symmetry)
+        )
+        seconds = time.perf_counter() - started
+        report = evaluate_folder(folder, truth_dir, folder / "report", method_name=label)
+        result = report.results[label]
+        predicted = load_predictions(folder)
+        ids = list(result.specimen_ids)
+        swaps = swapped_landmarks(
+            np.stack([predicted[s].points for s in ids]),
+            np.stack([truth[s].points for s in ids]),
+            partner,
+        )
+        rows[label] = {
+            "alpaca_rmse_mm": result.alpaca_rmse_mm,
+            "mean_rmse_mm": result.mean_mm,
+            "lr_swaps": int(swaps.sum()),
+            "n_targets": result.n_specimens,
+            "landmark_seconds": seconds,
+        }
+        print(label, rows[label], flush=True)
     payload = {
-        "method": label,
-        "alpaca_rmse_mm": result.alpaca_rmse_mm,
-        "mean_rmse_mm": result.mean_mm,
-        "lr_swaps": int(swaps.sum()),
+        "methods": rows,
         "n_bilateral_landmarks": int(np.count_nonzero(partner != np.arange(len(partner)))),
-        "n_targets": result.n_specimens,
-        "seconds": {"train": train_seconds, "landmark": landmark_seconds},
+        "train_seconds": train_seconds,
         "train_config": config_to_dict(config),
         "commit": commit(),
         "machine": machine(),
