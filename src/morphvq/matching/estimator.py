@@ -32,7 +32,7 @@ from .combine import (
     flag_outliers,
     suspicious_template_landmarks,
 )
-from .extrinsic import extrinsic_fit
+from .extrinsic import coverage_samples, extrinsic_fit
 from .placement import SURFACE_MODES, place_on_surface, project_estimates
 from .quality import orthogonality_error, quality_weights
 from .specimen import Specimen
@@ -106,6 +106,7 @@ class _Side:
     vertices_mm: np.ndarray
     surface: MeshSurface
     mirror: np.ndarray | None = None  # (n,) mirror vertex of each vertex; None: not symmetric
+    pulling: np.ndarray | None = None  # target points that pull templates back (extrinsic step)
 
 
 class LandmarkTransfer(ParamsMixin):
@@ -266,12 +267,18 @@ class LandmarkTransfer(ParamsMixin):
 
     def _side(self, specimen: Specimen, seed: int, as_target: bool = False) -> _Side:
         mirror = mirror_vertex_map(specimen.vertices, self.symmetry, seed) if as_target else None
+        vertices = np.asarray(specimen.vertices, dtype=np.float64)
         return _Side(
             spectral=self.matcher_.shape(specimen.operators, specimen.descriptors, seed),
-            vertices_mm=np.asarray(specimen.vertices, dtype=np.float64),
+            vertices_mm=vertices,
             surface=MeshSurface(specimen.vertices, specimen.faces),
             mirror=mirror,
+            pulling=self._pulling(vertices) if as_target else None,
         )
+
+    def _pulling(self, vertices: np.ndarray) -> np.ndarray | None:
+        """The target's points that pull every template back, drawn once per target."""
+        return coverage_samples(vertices) if float(self.extrinsic_coverage) > 0 else None
 
     def _check_params(self) -> None:
         check_transfer(self.transfer)
@@ -358,6 +365,7 @@ class LandmarkTransfer(ParamsMixin):
             widths=tuple(self.extrinsic_widths),
             coverage=float(self.extrinsic_coverage),
             steps=int(self.extrinsic_steps),
+            target_samples=target.pulling,
         )
         image = result.images(template.query_vertices)
         return image, result.mirrored, result.fit
@@ -378,6 +386,8 @@ class LandmarkTransfer(ParamsMixin):
     def _as_target(self, index: int) -> _Side:
         """A template's side with what a target needs too (its mirror map)."""
         side = self.sides_[index]
+        if side.pulling is None:
+            side = dataclasses.replace(side, pulling=self._pulling(side.vertices_mm))
         if self.symmetry != "auto" or side.mirror is not None:
             return side
         mirror = mirror_vertex_map(side.vertices_mm, self.symmetry, int(self.random_state) + index)

@@ -130,7 +130,7 @@ def nonrigid_icp(
     similarity: Similarity,
     size: float,
     widths: tuple[float, ...] = (0.2, 0.1, 0.05),
-    steps_per_width: int = 3,
+    steps_per_width: int = 6,
     regularisation: float = 1.0,
     keep: float = 0.9,
     target_samples: np.ndarray | None = None,
@@ -284,6 +284,14 @@ def coverage_samples(vertices: np.ndarray, count: int = 3000, seed: int = 0) -> 
     return vertices[rng.choice(len(vertices), min(int(count), len(vertices)), replace=False)]
 
 
+def _pulling_points(
+    target_vertices: np.ndarray, given: np.ndarray | None, coverage: float
+) -> np.ndarray | None:
+    if coverage <= 0:
+        return None
+    return coverage_samples(target_vertices) if given is None else given
+
+
 def extrinsic_fit(
     fmap: np.ndarray,
     source: SpectralShape,
@@ -298,6 +306,7 @@ def extrinsic_fit(
     widths: tuple[float, ...] = (0.2, 0.1, 0.05),
     coverage: float = 0.5,
     steps: int = 6,
+    target_samples: np.ndarray | None = None,
 ) -> ExtrinsicFit:
     """Pose the source onto the target with ``fmap``'s correspondences, then deform it.
 
@@ -319,6 +328,9 @@ def extrinsic_fit(
     coverage : float, weight of the target's points (:func:`coverage_samples`) pulling the template
         (:func:`nonrigid_icp`'s ``back_weight``); 0: one-way closest points
     steps : int, closest-point updates per width (:func:`nonrigid_icp`'s ``steps_per_width``)
+    target_samples : (m, 3) float, the target points that pull back; None: drawn here by
+        :func:`coverage_samples` (a caller mapping many templates onto one target draws them
+        once and passes them)
     """
     source_vertices = np.asarray(source_vertices, dtype=np.float64)
     target_vertices = np.asarray(target_vertices, dtype=np.float64)
@@ -335,7 +347,7 @@ def extrinsic_fit(
         size=size,
         widths=tuple(widths),
         steps_per_width=int(steps),
-        target_samples=coverage_samples(target_vertices) if coverage > 0 else None,
+        target_samples=_pulling_points(target_vertices, target_samples, coverage),
         back_weight=float(coverage),
     )
     fit = float(np.mean(target_tree.query(warp.apply(points))[0])) / size
