@@ -450,7 +450,9 @@ def _landmark_locked(
         ),
     }
     write_text_atomic(layout.flags_json, json.dumps(flags, indent=1) + "\n")
-    _correspondence_picture(out_dir, work, source, estimator, template_ids, target_ids, meshes)
+    _correspondence_picture(
+        out_dir, work, source, estimator, config, template_ids, target_ids, meshes
+    )
     timings["write_seconds"] = time.perf_counter() - t0
     timings["total_seconds"] = time.perf_counter() - started
     run = {
@@ -554,7 +556,9 @@ def _final_pass(out_dir: Path, target_ids, job: LandmarkJob, config: LandmarkCon
     }
 
 
-def _correspondence_picture(out_dir, work, source, estimator, template_ids, target_ids, meshes):
+def _correspondence_picture(
+    out_dir, work, source, estimator, config, template_ids, target_ids, meshes
+):
     """Colour of the first template pulled to the first other target through the map (fig. 3)."""
     others = [sid for sid in target_ids if sid != template_ids[0]]
     if not others:
@@ -569,7 +573,7 @@ def _correspondence_picture(out_dir, work, source, estimator, template_ids, targ
     target_side = matcher.shape(operators, source.get(target, operators), seed)
     template_side = estimator.sides_[0].spectral
     # The same symmetric-aware correspondence as `correspond`: no swapped sides on a skull.
-    dense = DenseSettings.from_config(estimator)
+    dense = DenseSettings.from_config(config)
     p2p = dense_correspondence(
         matcher.fmaps([template_side], target_side)[0],
         template_side,
