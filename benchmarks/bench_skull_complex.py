@@ -70,7 +70,10 @@ def _seeded(work, seeds, truth_dir, truth, partner) -> None:
     defaults = TrainConfig()
     rows, train_seconds = {}, {}
     for seed in seeds:
-        for complex_weight, tag in ((defaults.losses.complex_orthogonality, ""), (0.0, "_nocomplex")):
+        for complex_weight, tag in (
+            (defaults.losses.complex_orthogonality, ""),
+            (0.0, "_nocomplex"),
+        ):
             config = dataclasses.replace(
                 defaults,
                 random_state=int(seed),

@@ -1,5 +1,6 @@
 """Cache: fitted estimator sides + fmaps for chosen targets (WKS)."""
 
+import os
 import pickle
 import sys
 import time
@@ -17,9 +18,11 @@ from morphvq.workflow.descriptors import DescriptorSource
 from morphvq.workflow.workdir import WorkDir
 
 SK = Path(__file__).resolve().parents[3] / "shared" / "data" / "mouse_skull"
-work = WorkDir(CACHE / "work_skull12000").load()
+VERTS = os.environ.get("PROBE_VERTICES", "12000")
+ONLY = os.environ.get("PROBE_TARGETS", "").split(",") if os.environ.get("PROBE_TARGETS") else None
+work = WorkDir(CACHE / f"work_skull{VERTS}").load()
 model = None
-tag = "wks"
+tag = "wks" if VERTS == "12000" else f"wks{VERTS}"
 source = DescriptorSource(work, model)
 ids = sorted(work.specimen_ids())
 specs = []
@@ -33,6 +36,8 @@ print("size", est.size_)
 out = {}
 t0 = time.time()
 for t in range(len(ids)):
+    if ONLY and ids[t] not in ONLY:
+        continue
     target = est._as_target(t)
     used = [i for i in range(len(ids)) if i != t]
     fmaps = est.matcher_.fmaps([est.sides_[i].spectral for i in used], target.spectral)

@@ -99,6 +99,10 @@ def cpd(
 def make(name, params):
     if name == "base":
         return X.extrinsic_fit
+    if name == "anchored":
+        return make_anchored(params)
+    if name == "both":
+        return make_both(params)
 
     def fit_fn(
         fmap,
@@ -141,5 +145,152 @@ def make(name, params):
             d2 = cKDTree(warp.apply(points)).query(target_vertices[target.samples.samples])[0]
             fit = 0.5 * fit + 0.5 * float(np.mean(d2)) / size
         return ExtrinsicFit(warp, mirrored, fit, source_vertices, target_tree)
+
+    return fit_fn
+
+
+def anchored_icp(
+    source,
+    tree,
+    target_points,
+    similarity,
+    size,
+    widths,
+    anchors,
+    steps_per_width=6,
+    regularisation=1.0,
+    keep=0.9,
+    n_back=3000,
+    back_weight=0.5,
+    anchor_weight=1.0,
+    anchor_widths=1,
+    anchor_keep=0.5,
+    seed=0,
+):
+    """Two-way non-rigid ICP whose coarse widths also follow the map's own correspondences.
+
+    ``anchors`` (n, 3): the target points the intrinsic map sends the source samples to. At
+    the first ``anchor_widths`` widths, each sample's pull is blended with its anchor's pull
+    (weight ``anchor_weight``), for the ``anchor_keep`` fraction of anchors that the pose
+    explains best (the map is wrong in places)."""
+    back = X.coverage_samples(target_points, n_back, seed)
+    moved = similarity.apply(source)
+    anchor_residual = np.linalg.norm(anchors - moved, axis=1)
+    trusted = anchor_residual <= np.quantile(anchor_residual, anchor_keep)
+    centres, used, coefficients = [], [], []
+    for level, fraction in enumerate(widths):
+        width = fraction * size
+        for _ in range(steps_per_width):
+            distance, nearest = tree.query(moved)
+            residual = target_points[nearest] - moved
+            weight = (distance <= np.quantile(distance, keep)).astype(np.float64)
+            residual, weight = X._with_backward_pulls(
+                moved, residual, weight, back, keep, back_weight
+            )
+            if level < anchor_widths:
+                aw = anchor_weight * trusted
+                residual = (
+                    weight[:, None] * residual + aw[:, None] * (anchors - moved)
+                ) / np.maximum(weight + aw, 1e-12)[:, None]
+                weight = weight + aw
+            kernel = _kernel(moved, moved, width)
+            system = weight[:, None] * kernel + regularisation * np.eye(len(moved))
+            coefficient = np.linalg.solve(system, weight[:, None] * residual)
+            centres.append(moved.copy())
+            used.append(width)
+            coefficients.append(coefficient)
+            moved = moved + kernel @ coefficient
+    return NonRigidWarp(similarity, tuple(centres), tuple(used), tuple(coefficients))
+
+
+def make_anchored(params):
+    from morphvq.matching.spectral import SpectralMatcher
+
+    def fit_fn(
+        fmap,
+        source,
+        source_vertices,
+        target,
+        target_vertices,
+        target_tree,
+        size,
+        *,
+        mirror=None,
+        samples=1000,
+        widths=(0.2, 0.1, 0.05),
+        **_ignored,
+    ):
+        source_vertices = np.asarray(source_vertices, dtype=np.float64)
+        target_vertices = np.asarray(target_vertices, dtype=np.float64)
+        pose, mirrored = oriented_pose(
+            fmap, source, source_vertices, target, target_vertices, mirror
+        )
+        sample_rows = source.samples.samples
+        images = SpectralMatcher.images(fmap, source, target, sample_rows)
+        if mirrored:
+            images = mirror[images]
+        points = source_vertices[sample_rows]
+        pose = similarity_icp(points, target_tree, target_vertices, pose)
+        n = int(params.get("samples", samples))
+        warp = anchored_icp(
+            points[:n],
+            target_tree,
+            target_vertices,
+            pose,
+            size,
+            tuple(params.get("widths", widths)),
+            target_vertices[images[:n]],
+            **params.get("kw", {}),
+        )
+        fit = float(np.mean(target_tree.query(warp.apply(points))[0])) / size
+        return ExtrinsicFit(warp, mirrored, fit, source_vertices, target_tree)
+
+    return fit_fn
+
+
+def make_both(params):
+    """Both orientations registered (direct and mirrored map), the better final fit kept."""
+    from morphvq.matching.spectral import SpectralMatcher
+
+    def fit_fn(
+        fmap,
+        source,
+        source_vertices,
+        target,
+        target_vertices,
+        target_tree,
+        size,
+        *,
+        mirror=None,
+        samples=1000,
+        widths=(0.2, 0.1, 0.05),
+        **_ignored,
+    ):
+        source_vertices = np.asarray(source_vertices, dtype=np.float64)
+        target_vertices = np.asarray(target_vertices, dtype=np.float64)
+        rows = source.samples.samples
+        images = SpectralMatcher.images(fmap, source, target, rows)
+        points = source_vertices[rows]
+        back = X.coverage_samples(target_vertices)
+        options = [(images, False)] + ([] if mirror is None else [(mirror[images], True)])
+        best = None
+        for imgs, mirrored in options:
+            pose, _ = X.robust_similarity(points, target_vertices[imgs])
+            pose = similarity_icp(points, target_tree, target_vertices, pose)
+            warp = X.nonrigid_icp(
+                points[:samples],
+                target_tree,
+                target_vertices,
+                pose,
+                size,
+                widths=tuple(widths),
+                steps_per_width=6,
+                target_samples=back,
+                back_weight=0.5,
+            )
+            fit = float(np.mean(target_tree.query(warp.apply(points))[0])) / size
+            if best is None or fit < best[2]:
+                best = (warp, mirrored, fit)
+        return ExtrinsicFit(best[0], best[1], best[2], source_vertices, target_tree)
 
     return fit_fn
