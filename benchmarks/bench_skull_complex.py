@@ -126,34 +126,9 @@ def main() -> None:
     if not model.exists():
         train_workdir(work, model, config)
     train_seconds = time.perf_counter() - started
-    rows = {}
-    for symmetry, label in (
-        ("off", "learned, no complex branch, intrinsic only"),
-        ("auto", "learned, no complex branch, default path"),
-    ):
-        folder = CACHE / "skull" / f"no_complex_{symmetry}"
-        started = time.perf_counter()
-        landmark_workdir(
-            work, truth_dir, folder, model_path=model, config=LandmarkConfig(symmetry=symmetry)
-        )
-        seconds = time.perf_counter() - started
-        report = evaluate_folder(folder, truth_dir, folder / "report", method_name=label)
-        result = report.results[label]
-        predicted = load_predictions(folder)
-        ids = list(result.specimen_ids)
-        swaps = swapped_landmarks(
-            np.stack([predicted[s].points for s in ids]),
-            np.stack([truth[s].points for s in ids]),
-            partner,
-        )
-        rows[label] = {
-            "alpaca_rmse_mm": result.alpaca_rmse_mm,
-            "mean_rmse_mm": result.mean_mm,
-            "lr_swaps": int(swaps.sum()),
-            "n_targets": result.n_specimens,
-            "landmark_seconds": seconds,
-        }
-        print(label, rows[label], flush=True)
+    rows = _landmark_both_ways(
+        work, model, "no_complex", "learned, no complex branch", truth_dir, truth, partner
+    )
     payload = {
         "methods": rows,
         "n_bilateral_landmarks": int(np.count_nonzero(partner != np.arange(len(partner)))),
