@@ -103,6 +103,8 @@ def make(name, params):
         return make_anchored(params)
     if name == "both":
         return make_both(params)
+    if name == "dense":
+        return make_dense(params)
 
     def fit_fn(
         fmap,
@@ -292,5 +294,48 @@ def make_both(params):
             if best is None or fit < best[2]:
                 best = (warp, mirrored, fit)
         return ExtrinsicFit(best[0], best[1], best[2], source_vertices, target_tree)
+
+    return fit_fn
+
+
+def make_dense(params):
+    """The default step with ``n`` seeded random template vertices steering the deformation
+    (instead of the 1,000 ZoomOut samples), and optionally other widths."""
+
+    def fit_fn(
+        fmap,
+        source,
+        source_vertices,
+        target,
+        target_vertices,
+        target_tree,
+        size,
+        *,
+        mirror=None,
+        samples=1000,
+        widths=(0.2, 0.1, 0.05),
+        **_ignored,
+    ):
+        source_vertices = np.asarray(source_vertices, dtype=np.float64)
+        target_vertices = np.asarray(target_vertices, dtype=np.float64)
+        pose, mirrored = oriented_pose(
+            fmap, source, source_vertices, target, target_vertices, mirror
+        )
+        points = source_vertices[source.samples.samples]
+        pose = similarity_icp(points, target_tree, target_vertices, pose)
+        steering = X.coverage_samples(source_vertices, int(params.get("n", 1500)), 1)
+        warp = X.nonrigid_icp(
+            steering,
+            target_tree,
+            target_vertices,
+            pose,
+            size,
+            widths=tuple(params.get("widths", widths)),
+            steps_per_width=6,
+            target_samples=X.coverage_samples(target_vertices),
+            back_weight=0.5,
+        )
+        fit = float(np.mean(target_tree.query(warp.apply(points))[0])) / size
+        return ExtrinsicFit(warp, mirrored, fit, source_vertices, target_tree)
 
     return fit_fn
