@@ -32,7 +32,18 @@ ICP_IT = int(sys.argv[2]) if len(sys.argv) > 2 else 8
 def icp(template, mapped, tree):
     opts = TR.TransferOptions(1, tree, ICP_IT, 0.3)
     rot, tr, source, images, weights = TR._local_fit(template, mapped, opts)
-    rot, tr = TR._refine_icp(template, source, images, weights, rot, tr, tree, ICP_IT, 0.3)
+    rot, tr = TR._refine_icp(
+        template.patch_mm,
+        template.patch_weights,
+        source,
+        images,
+        weights,
+        rot,
+        tr,
+        tree,
+        ICP_IT,
+        0.3,
+    )
     moved = TR.apply_rigid(rot[:, None], tr[:, None], template.patch_mm)
     d = tree.query(moved.reshape(-1, 3))[0].reshape(moved.shape[:2])
     w = template.patch_weights

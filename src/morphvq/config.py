@@ -156,6 +156,8 @@ class LandmarkConfig:
     # 18.42 mm for the 63 dev mandibles, so 0.0814 is the 1.5 mm measured there), so any unit works.
     local_radius: float = 0.0814  # neighbourhood of the local rigid fit
     patch_radius: float = 0.0543  # template patch fitted by local ICP
+    fine_patch_radius: float = 0.0272  # full-resolution patch of the last local ICP (measured)
+    fine_icp_iterations: int = 20  # its iterations (0: stop at the prepared resolution)
     max_neighbors: int = 32  # template vertices per landmark in the local rigid fit
     surface: str = "auto"  # a name in matching.placement.SURFACE_MODES
     free_offset_spread: float = 0.00543  # "auto": offsets varying more than this stay free
@@ -227,7 +229,18 @@ class LandmarkConfig:
             raise ConfigError(
                 f"LandmarkConfig.extrinsic_keep={self.extrinsic_keep!r} must be in (0, 1]"
             )
-        for name in ("local_radius", "patch_radius", "free_offset_spread", "outlier_min"):
+        if self.fine_icp_iterations < 0:
+            raise ConfigError(
+                f"LandmarkConfig.fine_icp_iterations must be >= 0 (0: off), "
+                f"got {self.fine_icp_iterations}"
+            )
+        for name in (
+            "local_radius",
+            "patch_radius",
+            "fine_patch_radius",
+            "free_offset_spread",
+            "outlier_min",
+        ):
             value = getattr(self, name)
             if not 0.0 < value < 1.0:
                 raise ConfigError(

@@ -43,6 +43,8 @@ from morphvq.errors import ConfigError
         (LandmarkConfig, {"extrinsic_steps": 0}, "extrinsic_steps must be >= 1"),
         (LandmarkConfig, {"extrinsic_coverage": -1.0}, "extrinsic_coverage=-1.0 must be in"),
         (LandmarkConfig, {"rank_by_fit": "yes"}, "rank_by_fit must be true or false"),
+        (LandmarkConfig, {"fine_icp_iterations": -1}, "fine_icp_iterations must be >= 0"),
+        (LandmarkConfig, {"fine_patch_radius": 2.0}, "fine_patch_radius=2.0: a fraction"),
         (RunConfig, {"landmark": {"n_templates": -1}}, "landmark: LandmarkConfig.n_templates"),
         (RunConfig, {"training": {}}, "unknown key(s) ['training']"),
     ],

@@ -148,3 +148,54 @@ def test_surface_offset_is_signed_along_outward_normal():
     assert template.surface_offset_mm[0] == pytest.approx(0.05, abs=0.01)
     assert template.surface_offset_mm[1] == pytest.approx(-0.05, abs=0.01)
     assert template.surface_offset_mm[2] == pytest.approx(0.0, abs=0.01)
+
+
+def test_fine_local_icp_finds_detail_the_prepared_mesh_lost():
+    """The last ICP against the full-resolution surface pins what the prepared one cannot.
+
+    Template and target are the same synthetic bone; the map slides every correspondence by
+    ~0.2 mm. The local ICP on the prepared mesh (1,500 vertices) leaves every landmark off;
+    ending with full-resolution patches (12,000 vertices) puts the sharp ones (tips, a
+    notch) back exactly and lowers the mean error.
+    """
+    from scipy.spatial import cKDTree
+
+    from morphvq.geometry.synthetic import make_specimen
+
+    fine = make_specimen(0, n_vertices=12000, pose=False)
+    coarse = make_specimen(0, n_vertices=1500, pose=False)
+    vertices, faces, landmarks = coarse.vertices, coarse.faces, fine.landmarks.points
+    template = TemplateLandmarks.build(
+        vertices,
+        faces,
+        landmarks,
+        radius_mm=1.0,
+        max_neighbors=32,
+        patch_radius_mm=1.0,
+        fine_vertices_mm=fine.vertices,
+        fine_patch_radius_mm=0.5,
+    )
+    real = template.fine_patch_weights > 0
+    near = np.linalg.norm(template.fine_patch_mm - landmarks[:, None], axis=2) <= 0.5
+    assert np.all(near[real])
+    tree = cKDTree(vertices)
+    slid = vertices[tree.query(vertices[template.query_vertices] + np.array([0.2, 0.1, 0.0]))[1]]
+    options = dict(target_tree=tree, icp_anchor=0.05)
+    coarse_only = transfer_landmarks(template, slid, "local_icp", **options)
+    refined = transfer_landmarks(
+        template, slid, "local_icp", fine_tree=cKDTree(fine.vertices), **options
+    )
+    error_coarse = np.linalg.norm(coarse_only - landmarks, axis=1)
+    error_fine = np.linalg.norm(refined - landmarks, axis=1)
+    assert np.sum(error_coarse < 0.005) == 0
+    assert np.sum(error_fine < 0.005) >= 3, error_fine
+    assert error_fine.mean() < 0.9 * error_coarse.mean(), (error_fine, error_coarse)
+    off = transfer_landmarks(
+        template,
+        slid,
+        "local_icp",
+        fine_tree=cKDTree(fine.vertices),
+        fine_iterations=0,
+        **options,
+    )
+    np.testing.assert_allclose(off, coarse_only)  # 0 iterations: the prepared resolution only

@@ -139,6 +139,42 @@ def test_too_small_mesh_fails_in_prepare_and_landmark_goes_on(tmp_path, specimen
     assert (tmp_path / "out" / "mrk" / f"{specimens[1].name}.mrk.json").exists()
 
 
+def test_decimated_specimens_keep_their_full_resolution_for_landmarking(tmp_path, specimens):
+    """prepare keeps the repaired mesh before decimation; landmark ends its local ICP on it;
+    a folder prepared before that (record without it) is prepared again, operators reused."""
+    meshes, landmarks = _write(tmp_path / "data", specimens)
+    prepare_folder(meshes, tmp_path / "work", target_vertices=700, n_jobs=1)
+    work = WorkDir(tmp_path / "work").load()
+    name = specimens[0].name
+    record = work.records[name]
+    assert record.fine_mesh == f"meshes_full/{name}.ply"
+    fine = work.fine_vertices(name)
+    assert len(fine) == len(specimens[0].vertices) and len(work.mesh(name).vertices) < 800
+    key = record.cache_key
+    older = dataclasses.replace(record, fine_mesh=None)  # as an older version wrote it
+    work.put(older)
+    (tmp_path / "work" / record.fine_mesh).unlink()
+    summary = prepare_folder(meshes, tmp_path / "work", target_vertices=700, n_jobs=1)
+    assert summary.prepared == (name,) and len(summary.reused) == len(specimens) - 1
+    again = WorkDir(tmp_path / "work").load()
+    assert again.records[name].cache_key == key and again.fine_vertices(name) is not None
+    result = landmark_workdir(tmp_path / "work", landmarks, tmp_path / "out", config=FAST_LANDMARKS)
+    off = dataclasses.replace(FAST_LANDMARKS, fine_icp_iterations=0)
+    landmark_workdir(tmp_path / "work", landmarks, tmp_path / "off", config=off)
+    fine_points, coarse_points = (
+        load_predictions(tmp_path / "out"),
+        load_predictions(tmp_path / "off"),
+    )
+    assert set(result.targets) == {s.name for s in specimens}
+    moved = [np.abs(fine_points[s].points - coarse_points[s].points).max() for s in fine_points]
+    assert max(moved) > 1e-3  # the full-resolution step changed the landmarks
+
+    undecimated = WorkDir(tmp_path / "work_full")
+    prepare_folder(meshes, undecimated.root, n_jobs=1)  # 1,200 < 12,000: nothing to keep
+    assert undecimated.load().fine_vertices(name) is None
+    assert not (undecimated.root / "meshes_full").exists()
+
+
 @pytest.fixture(scope="module")
 def by_unit(specimens, tmp_path_factory):
     """The same specimens in millimetres, metres and micrometres, prepared and landmarked."""

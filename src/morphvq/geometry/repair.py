@@ -68,7 +68,9 @@ class RepairResult:
 class PreparedMesh:
     """Result of :func:`prepare_mesh`: the usable mesh plus reports before and after.
 
-    ``vertex_map`` is None when the mesh was decimated, because decimation moves vertices.
+    ``vertex_map`` is None when the mesh was decimated, because decimation moves vertices;
+    ``full_vertices`` and ``full_faces`` then hold the repaired mesh before decimation (the
+    last local ICP of landmarking uses its detail), None otherwise.
     """
 
     vertices: np.ndarray
@@ -77,6 +79,8 @@ class PreparedMesh:
     report_after: MeshReport
     repairs: tuple[Repair, ...]
     vertex_map: np.ndarray | None
+    full_vertices: np.ndarray | None = None
+    full_faces: np.ndarray | None = None
 
 
 class _State:
@@ -583,6 +587,7 @@ def prepare_mesh(
     result = repair_mesh(vertices, faces, use_pymeshfix=use_pymeshfix, **options)
     new_vertices, new_faces, vertex_map = result.vertices, result.faces, result.vertex_map
     repairs = result.repairs
+    full_vertices = full_faces = None
     if target_vertices is not None and len(new_vertices) > target_vertices:
         try:
             decimated = decimate_to_vertices(new_vertices, new_faces, target_vertices, check=False)
@@ -603,6 +608,7 @@ def prepare_mesh(
             Repair(f"after_decimate_{r.step}", r.reason, r.count) for r in again.repairs
         )
         new_vertices, new_faces, vertex_map = again.vertices, again.faces, None
+        full_vertices, full_faces = result.vertices, result.faces
         after = check_mesh(new_vertices, new_faces)
         if not after.is_manifold:
             raise MeshError(
@@ -616,4 +622,6 @@ def prepare_mesh(
         report_after=check_mesh(new_vertices, new_faces),
         repairs=repairs,
         vertex_map=vertex_map,
+        full_vertices=full_vertices,
+        full_faces=full_faces,
     )

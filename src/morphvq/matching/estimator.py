@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..errors import NotFittedError
 from ..geometry.mesh_check import specimen_size
@@ -107,6 +108,7 @@ class _Side:
     surface: MeshSurface
     mirror: np.ndarray | None = None  # (n,) mirror vertex of each vertex; None: not symmetric
     pulling: np.ndarray | None = None  # target points that pull templates back (extrinsic step)
+    fine_vertices: np.ndarray | None = None  # full resolution, for the last local ICP
 
 
 class LandmarkTransfer(ParamsMixin):
@@ -184,6 +186,8 @@ class LandmarkTransfer(ParamsMixin):
         surface: str = "auto",
         free_offset_spread: float = 0.00543,
         patch_radius: float = 0.0543,
+        fine_patch_radius: float = 0.0272,
+        fine_icp_iterations: int = 20,
         symmetry: str = "auto",
         extrinsic: str = "auto",
         preselect: int = 0,
@@ -203,6 +207,8 @@ class LandmarkTransfer(ParamsMixin):
         self.transfer = transfer
         self.local_radius = local_radius
         self.patch_radius = patch_radius
+        self.fine_patch_radius = fine_patch_radius
+        self.fine_icp_iterations = fine_icp_iterations
         self.symmetry = symmetry
         self.extrinsic = extrinsic
         self.preselect = preselect
@@ -234,6 +240,8 @@ class LandmarkTransfer(ParamsMixin):
             transfer=config.transfer,
             local_radius=config.local_radius,
             patch_radius=config.patch_radius,
+            fine_patch_radius=config.fine_patch_radius,
+            fine_icp_iterations=config.fine_icp_iterations,
             symmetry=config.symmetry,
             extrinsic=config.extrinsic,
             preselect=config.preselect,
@@ -274,7 +282,14 @@ class LandmarkTransfer(ParamsMixin):
             surface=MeshSurface(specimen.vertices, specimen.faces),
             mirror=mirror,
             pulling=self._pulling(vertices) if as_target else None,
+            fine_vertices=self._fine(specimen) if as_target else None,
         )
+
+    def _fine(self, specimen: Specimen) -> np.ndarray | None:
+        """The specimen's full-resolution vertices when the last local ICP uses them."""
+        if specimen.fine_vertices is None or int(self.fine_icp_iterations) <= 0:
+            return None
+        return np.asarray(specimen.fine_vertices, dtype=np.float64)
 
     def _pulling(self, vertices: np.ndarray) -> np.ndarray | None:
         """The target's points that pull every template back, drawn once per target."""
@@ -332,6 +347,8 @@ class LandmarkTransfer(ParamsMixin):
                 self.max_neighbors,
                 self.random_state,
                 patch_radius_mm=self.patch_radius * self.size_,
+                fine_vertices_mm=self._fine(template),
+                fine_patch_radius_mm=self.fine_patch_radius * self.size_,
             )
             for template in templates
         ]
@@ -413,6 +430,7 @@ class LandmarkTransfer(ParamsMixin):
             self.extrinsic == "auto" and target.mirror is not None
         )
         fmaps = self.matcher_.fmaps([self.sides_[i].spectral for i in used], target.spectral)
+        fine_tree = None if target.fine_vertices is None else cKDTree(target.fine_vertices)
         for i, fmap in zip(used, fmaps, strict=True):
             template = self.templates_[i]
             if extrinsic:
@@ -435,6 +453,8 @@ class LandmarkTransfer(ParamsMixin):
                 target.vertices_mm[image],
                 self.transfer,
                 target_tree=target.surface.tree,
+                fine_tree=fine_tree,
+                fine_iterations=int(self.fine_icp_iterations),
             )
             # With the extrinsic refinement, the deformed template's fit ranks templates.
             map_error[i] = fit if extrinsic and self.rank_by_fit else orthogonality_error(fmap)
@@ -495,7 +515,9 @@ class LandmarkTransfer(ParamsMixin):
         """Landmark every template from all the others, flag abnormal spreads and templates.
 
         Serial: for many templates, run :meth:`predict` per target on an executor
-        (``morphvq.workflow.landmark`` does).
+        (``morphvq.workflow.landmark`` does). The fitted templates keep no full-resolution
+        surface (it would travel with the estimator to every worker), so this stops at the
+        prepared resolution; :meth:`predict` with the template as target does not.
         """
         self._check_fitted()
         n = len(self.sides_)

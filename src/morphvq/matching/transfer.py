@@ -12,7 +12,11 @@ templates, through leading axes). Strategies:
 - ``"local_icp"``: the local rigid fit, then refined by a few iterations of trimmed ICP of the
   template's surface patch around the landmark against the target surface, with the map's
   correspondences kept as an anchor. The map fixes the coarse placement; the geometry of the
-  patch removes the map's local, systematic sliding.
+  patch removes the map's local, systematic sliding. When the template and the target have
+  full-resolution vertices (``prepare`` keeps them when it decimates), a last ICP of a
+  smaller full-resolution patch against the full-resolution target follows: the fine detail
+  that experts place landmarks on (suture ends, foramina, process tips) is gone at 12,000
+  vertices.
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ class TransferOptions:
     target_tree: cKDTree | None = None
     icp_iterations: int = 8
     icp_anchor: float = 0.3
+    fine_tree: cKDTree | None = None
+    fine_iterations: int = 20
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,9 @@ class TemplateLandmarks:
     surface_offset_mm : (L,) float64
         Signed distance of each landmark from the template surface along the outward normal
         (experts place some landmarks just beyond a thin edge or inside a notch).
+    fine_patch_mm, fine_patch_weights : (L, r, 3), (L, r) float64, optional
+        Full-resolution template vertices around each landmark (padded, weights 0 on padding)
+        for the last, full-resolution ICP; None without a full-resolution mesh.
     """
 
     landmarks_mm: np.ndarray
@@ -94,6 +103,8 @@ class TemplateLandmarks:
     patch_mm: np.ndarray | None = None
     patch_weights: np.ndarray | None = None
     surface_offset_mm: np.ndarray | None = None
+    fine_patch_mm: np.ndarray | None = None
+    fine_patch_weights: np.ndarray | None = None
 
     @classmethod
     def build(
@@ -106,6 +117,9 @@ class TemplateLandmarks:
         random_state: int = 0,
         patch_radius_mm: float = 1.0,
         max_patch: int = 96,
+        fine_vertices_mm: np.ndarray | None = None,
+        fine_patch_radius_mm: float = 0.5,
+        max_fine_patch: int = 256,
     ) -> TemplateLandmarks:
         """Locate landmarks on the template and gather their neighbourhoods.
 
@@ -120,6 +134,11 @@ class TemplateLandmarks:
             Neighbourhoods larger than this are subsampled (seeded by ``random_state``); the
             nearest vertex is always kept.
         random_state : int
+        patch_radius_mm, max_patch : float, int
+            Surface patch of the local ICP (``"local_icp"``).
+        fine_vertices_mm : (n_full, 3) float, optional
+            The template's full-resolution vertices (same frame): their patches within
+            ``fine_patch_radius_mm`` (at most ``max_fine_patch`` points) drive the last ICP.
         """
         vertices_mm = np.asarray(vertices_mm, dtype=np.float64)
         landmarks_mm = np.asarray(landmarks_mm, dtype=np.float64).reshape(-1, 3)
@@ -141,14 +160,23 @@ class TemplateLandmarks:
             chosen = np.concatenate([[nearest[row]], others])
             neighborhood[row, : len(chosen)] = chosen
             weights[row, : len(chosen)] = 1.0
-        patch = np.repeat(vertices_mm[nearest][:, None, :], max(1, int(max_patch)), axis=1)
-        patch_weights = np.zeros(patch.shape[:2])
-        for row, ball in enumerate(tree.query_ball_point(landmarks_mm, r=patch_radius_mm)):
-            ball = np.asarray(ball, dtype=np.int64)
-            if len(ball) > patch.shape[1]:
-                ball = np.sort(rng.choice(ball, size=patch.shape[1], replace=False))
-            patch[row, : len(ball)] = vertices_mm[ball]
-            patch_weights[row, : len(ball)] = 1.0
+        patch, patch_weights = _surface_patches(
+            vertices_mm, tree, landmarks_mm, vertices_mm[nearest], patch_radius_mm, max_patch, rng
+        )
+        fine_patch = fine_weights = None
+        if fine_vertices_mm is not None:
+            fine = np.asarray(fine_vertices_mm, dtype=np.float64)
+            fine_tree = cKDTree(fine)
+            fine_nearest = fine[fine_tree.query(landmarks_mm)[1]]
+            fine_patch, fine_weights = _surface_patches(
+                fine,
+                fine_tree,
+                landmarks_mm,
+                fine_nearest,
+                fine_patch_radius_mm,
+                max_fine_patch,
+                rng,
+            )
         corners = surface.corners(faces)
         query = np.unique(np.concatenate([nearest, corners.ravel(), neighborhood.ravel()]))
         return cls(
@@ -163,11 +191,26 @@ class TemplateLandmarks:
             patch_mm=patch,
             patch_weights=patch_weights,
             surface_offset_mm=offset,
+            fine_patch_mm=fine_patch,
+            fine_patch_weights=fine_weights,
         )
 
     def local_index(self, vertex_indices: np.ndarray) -> np.ndarray:
         """Positions of template vertex indices inside ``query_vertices``."""
         return np.searchsorted(self.query_vertices, vertex_indices)
+
+
+def _surface_patches(vertices, tree, landmarks, fallback, radius, size, rng):
+    """Vertices within ``radius`` of each landmark, (L, size, 3), padded with ``fallback``."""
+    patch = np.repeat(np.asarray(fallback)[:, None, :], max(1, int(size)), axis=1)
+    weights = np.zeros(patch.shape[:2])
+    for row, ball in enumerate(tree.query_ball_point(landmarks, r=radius)):
+        ball = np.asarray(ball, dtype=np.int64)
+        if len(ball) > patch.shape[1]:
+            ball = np.sort(rng.choice(ball, size=patch.shape[1], replace=False))
+        patch[row, : len(ball)] = vertices[ball]
+        weights[row, : len(ball)] = 1.0
+    return patch, weights
 
 
 def weighted_rigid_fit(
@@ -226,6 +269,8 @@ def transfer_landmarks(
     target_tree: cKDTree | None = None,
     icp_iterations: int = 8,
     icp_anchor: float = 0.3,
+    fine_tree: cKDTree | None = None,
+    fine_iterations: int = 20,
 ) -> np.ndarray:
     """Landmarks of one template placed on a target, given where its query vertices map.
 
@@ -247,6 +292,10 @@ def transfer_landmarks(
     icp_iterations : int
     icp_anchor : float
         Weight of the map's correspondences relative to the ICP pairs in each refit.
+    fine_tree : scipy.spatial.cKDTree, optional
+        KD-tree of the target's full-resolution vertices: ``"local_icp"`` then ends with
+        ``fine_iterations`` of ICP of the template's full-resolution patches against it (when
+        the template has them), without the map's anchor.
 
     Returns
     -------
@@ -257,7 +306,9 @@ def transfer_landmarks(
     ValueError
         For an unknown ``transfer``.
     """
-    options = TransferOptions(robust_iterations, target_tree, icp_iterations, icp_anchor)
+    options = TransferOptions(
+        robust_iterations, target_tree, icp_iterations, icp_anchor, fine_tree, fine_iterations
+    )
     points = TRANSFERS[transfer](template, np.asarray(mapped_mm, dtype=np.float64), options)
     if target_surface is not None and points.ndim == 2:
         points = target_surface.project(points)[0]
@@ -303,7 +354,8 @@ def _local_icp_transfer(template, mapped_mm, options):
     if options.target_tree is None or images.ndim != 3:
         raise ValueError("local_icp needs target_tree and one target (no leading axes)")
     rotation, translation = _refine_icp(
-        template,
+        template.patch_mm,
+        template.patch_weights,
         source,
         images,
         weights,
@@ -313,18 +365,38 @@ def _local_icp_transfer(template, mapped_mm, options):
         options.icp_iterations,
         options.icp_anchor,
     )
+    if (
+        options.fine_tree is not None
+        and template.fine_patch_mm is not None
+        and options.fine_iterations > 0
+    ):
+        # Skulls, 7 targets each from the other 20, WKS: 0.221 -> 0.211 mm (RESULTS.md,
+        # "Full resolution"); the map's anchor only holds the fine patch back (0.3: 0.220,
+        # 0.1: 0.216).
+        rotation, translation = _refine_icp(
+            template.fine_patch_mm,
+            template.fine_patch_weights,
+            source,
+            images,
+            weights,
+            rotation,
+            translation,
+            options.fine_tree,
+            options.fine_iterations,
+            0.0,
+        )
     return apply_rigid(rotation, translation, template.landmarks_mm)
 
 
-def _refine_icp(template, source, images, weights, rotation, translation, tree, iterations, anchor):
-    """Trimmed point-to-point ICP of each landmark's template patch onto the target vertices.
+def _refine_icp(
+    patch, patch_weights, source, images, weights, rotation, translation, tree, iterations, anchor
+):
+    """Trimmed point-to-point ICP of each landmark's ``patch`` (L, p, 3) onto ``tree``'s points.
 
     Each refit is one weighted Kabsch over the ICP pairs (patch point -> nearest target vertex,
     the farthest 20% dropped) and the map's own pairs weighted by ``anchor``, so that in flat
     regions, where ICP alone would slide, the map still holds the patch in place.
     """
-    patch = template.patch_mm  # (L, p, 3)
-    patch_weights = template.patch_weights
     n_landmarks, n_patch, _ = patch.shape
     anchor_weights = weights * (anchor * n_patch / np.maximum(weights.sum(-1, keepdims=True), 1e-9))
     both_source = np.concatenate([patch, source], axis=1)

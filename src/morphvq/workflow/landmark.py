@@ -127,7 +127,7 @@ def _worker_work(job: LandmarkJob) -> tuple[WorkDir, DescriptorSource]:
     return _WORKER_STATE["work"], _WORKER_STATE["source"]
 
 
-def _target_key(job: LandmarkJob, cache_key: str, exclude: int | None) -> str:
+def _target_key(job: LandmarkJob, cache_key, exclude: int | None) -> str:
     text = json.dumps([_RESULT_VERSION, job.settings_key, cache_key, exclude])
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
@@ -166,7 +166,7 @@ def landmark_target(job: LandmarkJob, specimen: str) -> TargetOutcome:
     work, source = _worker_work(job)
     record = work.prepared_record(specimen)
     exclude = job.template_index.get(specimen)
-    key = _target_key(job, record.cache_key, exclude)
+    key = _target_key(job, [record.cache_key, record.fine_mesh is not None], exclude)
     path = _result_path(job.out_dir, specimen)
     stored = _read_result(path, key)
     if stored is not None:
@@ -182,7 +182,12 @@ def landmark_target(job: LandmarkJob, specimen: str) -> TargetOutcome:
     operators = work.operators(specimen)
     mesh = work.mesh(specimen)
     target = Specimen(
-        specimen, operators, mesh.vertices, mesh.faces, source.get(specimen, operators)
+        specimen,
+        operators,
+        mesh.vertices,
+        mesh.faces,
+        source.get(specimen, operators),
+        fine_vertices=work.fine_vertices(specimen),
     )
     prediction = job.estimator.predict(target, exclude=exclude)
     points = LandmarkSet(
@@ -369,6 +374,7 @@ def _landmark_locked(
                 meshes[sid].faces,
                 source.get(sid, operators),
                 templates[sid].to_frame(mesh_frame),
+                fine_vertices=work.fine_vertices(sid),
             )
         )
     estimator = LandmarkTransfer.from_config(config).fit(fitted)
@@ -385,6 +391,7 @@ def _landmark_locked(
                 "templates": {
                     sid: [
                         work.prepared_record(sid).cache_key,
+                        work.prepared_record(sid).fine_mesh is not None,
                         hashlib.sha256(lm.to_frame(mesh_frame).points.tobytes()).hexdigest(),
                     ]
                     for sid, lm in templates.items()

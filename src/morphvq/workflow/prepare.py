@@ -104,6 +104,7 @@ def prepare_specimen(task: PrepareTask, item: tuple[str, str]) -> tuple[str, Spe
         and previous.source_sha256 == digest
         and (work.root / previous.mesh).exists()
         and work.cache.path_for(previous.cache_key).exists()
+        and _fine_mesh_kept(work, previous)
     ):
         return "reuse", previous
     record = SpecimenRecord(specimen=specimen, source=str(path.resolve()), source_sha256=digest)
@@ -127,6 +128,9 @@ def prepare_specimen(task: PrepareTask, item: tuple[str, str]) -> tuple[str, Spe
         relative = f"meshes/{specimen}.ply"
         write_mesh(work.root / relative, result.vertices, result.faces)
         record.mesh = relative
+        if result.full_vertices is not None:
+            record.fine_mesh = f"meshes_full/{specimen}.ply"
+            write_mesh(work.root / record.fine_mesh, result.full_vertices, result.full_faces)
         record.repairs = [asdict(repair) for repair in result.repairs]
         record.report_before = result.report_before.as_dict()
         record.report_after = result.report_after.as_dict()
@@ -143,6 +147,14 @@ def prepare_specimen(task: PrepareTask, item: tuple[str, str]) -> tuple[str, Spe
         logger.error("%s", record.error)
     work.put(record)
     return ("prepared" if record.ok else "failed"), record
+
+
+def _fine_mesh_kept(work: WorkDir, record: SpecimenRecord) -> bool:
+    """A decimated specimen's full-resolution mesh is on disk (folders prepared before it
+    was kept are prepared again, which reuses their cached operators)."""
+    if record.fine_mesh is not None:
+        return (work.root / record.fine_mesh).exists()
+    return not any(repair.get("step") == "decimate" for repair in record.repairs)
 
 
 def prepare_folder(

@@ -5,6 +5,7 @@ Layout::
     WORK_DIR/manifest.json           settings the specimens were prepared with (version 2)
     WORK_DIR/specimens/<id>.json     one record per specimen (source, repairs, cache key, error)
     WORK_DIR/meshes/<id>.ply         prepared mesh, still in the input mesh's own frame and units
+    WORK_DIR/meshes_full/<id>.ply    the repaired mesh before decimation (only when decimated)
     WORK_DIR/operators/<key>.npz     content-addressed spectral operators
     WORK_DIR/prepare_report.csv      per-mesh check before/after repair
 
@@ -25,9 +26,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..atomic import write_text_atomic
 from ..config import ShapeSettings, config_from_dict, config_to_dict
-from ..errors import ConfigError
+from ..errors import ConfigError, MeshError
 from ..geometry.cache import OperatorCache
 from ..geometry.operators import ShapeOperators
 from ..io.meshes import MeshData, read_mesh
@@ -47,6 +50,7 @@ class SpecimenRecord:
     source: str
     source_sha256: str
     mesh: str | None = None  # prepared mesh, relative to the work directory
+    fine_mesh: str | None = None  # repaired mesh before decimation, relative; None: not decimated
     cache_key: str | None = None
     n_vertices: int = 0
     n_faces: int = 0
@@ -199,6 +203,7 @@ class WorkDir:
         """Forget a specimen whose input mesh is gone (its cached operators stay, by content)."""
         self._record_path(specimen).unlink(missing_ok=True)
         (self.meshes_dir / f"{specimen}.ply").unlink(missing_ok=True)
+        (self.root / "meshes_full" / f"{specimen}.ply").unlink(missing_ok=True)
         if self._records is not None:
             self._records.pop(specimen, None)
 
@@ -213,6 +218,25 @@ class WorkDir:
     def mesh(self, specimen: str) -> MeshData:
         record = self.prepared_record(specimen)
         return read_mesh(self.root / record.mesh)
+
+    def fine_vertices(self, specimen: str) -> np.ndarray | None:
+        """Vertices of the mesh before decimation; None when it was not decimated (or the
+        folder was prepared before they were kept: ``prepare`` again adds them)."""
+        record = self.prepared_record(specimen)
+        if record.fine_mesh is None:
+            return None
+        path = self.root / record.fine_mesh
+        try:
+            return read_mesh(path).vertices
+        except (OSError, MeshError) as exc:
+            logger.warning(
+                "%s: full-resolution mesh unreadable (%s); landmarking %s at the prepared "
+                "resolution (run prepare again to restore it)",
+                path,
+                exc,
+                specimen,
+            )
+            return None
 
     def operators(self, specimen: str) -> ShapeOperators:
         """Cached operators, recomputed from the prepared mesh if the entry is gone or corrupt."""
