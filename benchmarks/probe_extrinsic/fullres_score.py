@@ -28,6 +28,19 @@ def surface(sid, resolution):
     return _SURFACES[sid, resolution]
 
 
+_OFFSETS = {}
+
+
+def fine_offsets(i):
+    """Template i's landmark offsets along the normal of its full-resolution surface."""
+    if i not in _OFFSETS:
+        surf = surface(ids[i], "full")
+        points = est.templates_[i].landmarks_mm
+        proj, where, _ = surf.project(points)
+        _OFFSETS[i] = np.einsum("ld,ld->l", points - proj, surf.face_normals(where.face))
+    return _OFFSETS[i]
+
+
 def score(res, key, keep=0.3, on="coarse", combine="median"):
     figs = []
     for sid, rows in res.items():
@@ -36,12 +49,15 @@ def score(res, key, keep=0.3, on="coarse", combine="median"):
         used = np.array(sorted(rows))
         fit = np.array([rows[i]["fit"] for i in used])
         best = used[np.argsort(fit)[: max(1, int(round(keep * len(used))))]]
-        surf = surface(sid, on)
+        surf = surface(sid, "full" if on == "fullfull" else on)
         e = np.stack([rows[i][key] for i in best])
         e = surf.project(e.reshape(-1, 3))[0].reshape(e.shape)
         pts = np.median(e, axis=0) if combine == "median" else e.mean(0)
         proj, where, _ = surf.project(pts)
-        off = np.median(np.stack([est.templates_[i].surface_offset_mm for i in best]), 0)
+        if on == "fullfull":
+            off = np.median(np.stack([fine_offsets(i) for i in best]), 0)
+        else:
+            off = np.median(np.stack([est.templates_[i].surface_offset_mm for i in best]), 0)
         pts = proj + off[:, None] * surf.face_normals(where.face)
         figs.append(np.sqrt((np.linalg.norm(pts - truth, axis=1) ** 2).mean()))
     return float(np.mean(figs)), figs
@@ -51,6 +67,6 @@ if __name__ == "__main__":
     res = pickle.load(open(CACHE / f"probe_fullres_{sys.argv[1]}.pkl", "rb"))
     keys = [k for k in next(iter(res.values()))[0] if k != "fit"]
     for key in keys:
-        for on in ("coarse", "full"):
+        for on in os.environ.get("PROBE_ON", "coarse,full").split(","):
             line = " ".join(f"k{k}:{score(res, key, k, on)[0]:.4f}" for k in (0.2, 0.3, 0.5))
             print(f"{key:12s} {on:6s} {line}", flush=True)
