@@ -3,6 +3,7 @@ import pytest
 
 from morphvq.matching.surface import MeshSurface, closest_point_on_triangles
 from morphvq.matching.transfer import (
+    FineSurface,
     TemplateLandmarks,
     apply_rigid,
     transfer_landmarks,
@@ -156,7 +157,7 @@ def test_fine_local_icp_finds_detail_the_prepared_mesh_lost():
     Template and target are the same synthetic bone; the map slides every correspondence by
     ~0.2 mm. The local ICP on the prepared mesh (1,500 vertices) leaves every landmark off;
     ending with full-resolution patches (12,000 vertices) puts the sharp ones (tips, a
-    notch) back exactly and lowers the mean error.
+    notch) back and lowers the mean error.
     """
     from scipy.spatial import cKDTree
 
@@ -182,20 +183,28 @@ def test_fine_local_icp_finds_detail_the_prepared_mesh_lost():
     slid = vertices[tree.query(vertices[template.query_vertices] + np.array([0.2, 0.1, 0.0]))[1]]
     options = dict(target_tree=tree, icp_anchor=0.05)
     coarse_only = transfer_landmarks(template, slid, "local_icp", **options)
-    refined = transfer_landmarks(
-        template, slid, "local_icp", fine_tree=cKDTree(fine.vertices), **options
-    )
+    surface = FineSurface.from_mesh(fine.vertices, fine.faces)
+    refined = transfer_landmarks(template, slid, "local_icp", fine=surface, **options)
     error_coarse = np.linalg.norm(coarse_only - landmarks, axis=1)
     error_fine = np.linalg.norm(refined - landmarks, axis=1)
     assert np.sum(error_coarse < 0.005) == 0
     assert np.sum(error_fine < 0.005) >= 3, error_fine
-    assert error_fine.mean() < 0.9 * error_coarse.mean(), (error_fine, error_coarse)
+    assert error_fine.mean() < 0.7 * error_coarse.mean(), (error_fine, error_coarse)
     off = transfer_landmarks(
         template,
         slid,
         "local_icp",
-        fine_tree=cKDTree(fine.vertices),
+        fine=surface,
         fine_iterations=0,
         **options,
     )
     np.testing.assert_allclose(off, coarse_only)  # 0 iterations: the prepared resolution only
+
+
+def test_fine_surface_normals_point_outward_on_a_sphere():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    surface = FineSurface.from_mesh(sphere.vertices, sphere.faces)
+    radial = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+    assert np.min(np.einsum("ij,ij->i", surface.normals, radial)) > 0.99

@@ -148,8 +148,9 @@ def test_decimated_specimens_keep_their_full_resolution_for_landmarking(tmp_path
     name = specimens[0].name
     record = work.records[name]
     assert record.fine_mesh == f"meshes_full/{name}.ply"
-    fine = work.fine_vertices(name)
-    assert len(fine) == len(specimens[0].vertices) and len(work.mesh(name).vertices) < 800
+    fine = work.fine_mesh(name)
+    assert len(fine.vertices) == len(specimens[0].vertices)
+    assert len(work.mesh(name).vertices) < 800
     key = record.cache_key
     older = dataclasses.replace(record, fine_mesh=None)  # as an older version wrote it
     work.put(older)
@@ -157,7 +158,7 @@ def test_decimated_specimens_keep_their_full_resolution_for_landmarking(tmp_path
     summary = prepare_folder(meshes, tmp_path / "work", target_vertices=700, n_jobs=1)
     assert summary.prepared == (name,) and len(summary.reused) == len(specimens) - 1
     again = WorkDir(tmp_path / "work").load()
-    assert again.records[name].cache_key == key and again.fine_vertices(name) is not None
+    assert again.records[name].cache_key == key and again.fine_mesh(name) is not None
     result = landmark_workdir(tmp_path / "work", landmarks, tmp_path / "out", config=FAST_LANDMARKS)
     off = dataclasses.replace(FAST_LANDMARKS, fine_icp_iterations=0)
     landmark_workdir(tmp_path / "work", landmarks, tmp_path / "off", config=off)
@@ -171,7 +172,7 @@ def test_decimated_specimens_keep_their_full_resolution_for_landmarking(tmp_path
 
     undecimated = WorkDir(tmp_path / "work_full")
     prepare_folder(meshes, undecimated.root, n_jobs=1)  # 1,200 < 12,000: nothing to keep
-    assert undecimated.load().fine_vertices(name) is None
+    assert undecimated.load().fine_mesh(name) is None
     assert not (undecimated.root / "meshes_full").exists()
 
 

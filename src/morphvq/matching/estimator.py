@@ -22,7 +22,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..errors import NotFittedError
 from ..geometry.mesh_check import specimen_size
@@ -40,7 +39,7 @@ from .specimen import Specimen
 from .spectral import SpectralMatcher, SpectralShape
 from .surface import MeshSurface
 from .symmetry import choose_orientation, mirror_vertex_map
-from .transfer import TemplateLandmarks, check_transfer, transfer_landmarks
+from .transfer import FineSurface, TemplateLandmarks, check_transfer, transfer_landmarks
 
 __all__ = ["LandmarkTransfer", "LandmarkPrediction", "LeaveOneOutResult", "Specimen"]
 
@@ -108,7 +107,7 @@ class _Side:
     surface: MeshSurface
     mirror: np.ndarray | None = None  # (n,) mirror vertex of each vertex; None: not symmetric
     pulling: np.ndarray | None = None  # target points that pull templates back (extrinsic step)
-    fine_vertices: np.ndarray | None = None  # full resolution, for the last local ICP
+    fine: FineSurface | None = None  # full resolution, for the last local ICP (targets)
 
 
 class LandmarkTransfer(ParamsMixin):
@@ -282,7 +281,7 @@ class LandmarkTransfer(ParamsMixin):
             surface=MeshSurface(specimen.vertices, specimen.faces),
             mirror=mirror,
             pulling=self._pulling(vertices) if as_target else None,
-            fine_vertices=self._fine(specimen) if as_target else None,
+            fine=self._fine_surface(specimen) if as_target else None,
         )
 
     def _fine(self, specimen: Specimen) -> np.ndarray | None:
@@ -290,6 +289,12 @@ class LandmarkTransfer(ParamsMixin):
         if specimen.fine_vertices is None or int(self.fine_icp_iterations) <= 0:
             return None
         return np.asarray(specimen.fine_vertices, dtype=np.float64)
+
+    def _fine_surface(self, specimen: Specimen) -> FineSurface | None:
+        vertices = self._fine(specimen)
+        if vertices is None or specimen.fine_faces is None:
+            return None
+        return FineSurface.from_mesh(vertices, specimen.fine_faces)
 
     def _pulling(self, vertices: np.ndarray) -> np.ndarray | None:
         """The target's points that pull every template back, drawn once per target."""
@@ -430,7 +435,6 @@ class LandmarkTransfer(ParamsMixin):
             self.extrinsic == "auto" and target.mirror is not None
         )
         fmaps = self.matcher_.fmaps([self.sides_[i].spectral for i in used], target.spectral)
-        fine_tree = None if target.fine_vertices is None else cKDTree(target.fine_vertices)
         for i, fmap in zip(used, fmaps, strict=True):
             template = self.templates_[i]
             if extrinsic:
@@ -453,7 +457,7 @@ class LandmarkTransfer(ParamsMixin):
                 target.vertices_mm[image],
                 self.transfer,
                 target_tree=target.surface.tree,
-                fine_tree=fine_tree,
+                fine=target.fine,
                 fine_iterations=int(self.fine_icp_iterations),
             )
             # With the extrinsic refinement, the deformed template's fit ranks templates.

@@ -24,7 +24,7 @@ class Specimen:
         Per-vertex features (a trained network's); None: WKS from the operators.
     landmarks : LandmarkSet, optional
         In the mesh's frame; required of templates only.
-    fine_vertices : (n_full, 3) float, optional
+    fine_vertices, fine_faces : (n_full, 3) float, (f_full, 3) int, optional
         The same surface before decimation (``prepare`` keeps it): the last local ICP
         fits landmark patches at this resolution. None: the prepared mesh is all there is.
     """
@@ -36,6 +36,7 @@ class Specimen:
     descriptors: np.ndarray | None = None
     landmarks: object | None = None
     fine_vertices: np.ndarray | None = None
+    fine_faces: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:

@@ -31,6 +31,7 @@ from .surface import MeshSurface, SurfacePoint
 
 __all__ = [
     "TRANSFERS",
+    "FineSurface",
     "TransferOptions",
     "TemplateLandmarks",
     "weighted_rigid_fit",
@@ -47,6 +48,30 @@ def check_transfer(transfer: str) -> None:
 
 
 @dataclass(frozen=True)
+class FineSurface:
+    """A target's full-resolution surface as the last local ICP uses it: its vertices' tree
+    and their unit normals (area-weighted over the incident triangles)."""
+
+    tree: cKDTree
+    normals: np.ndarray
+
+    @classmethod
+    def from_mesh(cls, vertices: np.ndarray, faces: np.ndarray) -> FineSurface:
+        vertices = np.asarray(vertices, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        triangles = vertices[faces]
+        # The cross product's length is twice the area: summing it weights by area.
+        face_normals = np.cross(
+            triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+        )
+        normals = np.zeros_like(vertices)
+        for corner in range(3):
+            np.add.at(normals, faces[:, corner], face_normals)
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        return cls(cKDTree(vertices), normals / np.maximum(length, 1e-300))
+
+
+@dataclass(frozen=True)
 class TransferOptions:
     """Settings a transfer method may use (each ignores what it does not need)."""
 
@@ -54,7 +79,7 @@ class TransferOptions:
     target_tree: cKDTree | None = None
     icp_iterations: int = 8
     icp_anchor: float = 0.3
-    fine_tree: cKDTree | None = None
+    fine: FineSurface | None = None
     fine_iterations: int = 20
 
 
@@ -269,7 +294,7 @@ def transfer_landmarks(
     target_tree: cKDTree | None = None,
     icp_iterations: int = 8,
     icp_anchor: float = 0.3,
-    fine_tree: cKDTree | None = None,
+    fine: FineSurface | None = None,
     fine_iterations: int = 20,
 ) -> np.ndarray:
     """Landmarks of one template placed on a target, given where its query vertices map.
@@ -292,10 +317,10 @@ def transfer_landmarks(
     icp_iterations : int
     icp_anchor : float
         Weight of the map's correspondences relative to the ICP pairs in each refit.
-    fine_tree : scipy.spatial.cKDTree, optional
-        KD-tree of the target's full-resolution vertices: ``"local_icp"`` then ends with
-        ``fine_iterations`` of ICP of the template's full-resolution patches against it (when
-        the template has them), without the map's anchor.
+    fine : FineSurface, optional
+        The target's full-resolution surface: ``"local_icp"`` then ends with
+        ``fine_iterations`` of point-to-plane ICP of the template's full-resolution patches
+        against it (when the template has them).
 
     Returns
     -------
@@ -307,7 +332,7 @@ def transfer_landmarks(
         For an unknown ``transfer``.
     """
     options = TransferOptions(
-        robust_iterations, target_tree, icp_iterations, icp_anchor, fine_tree, fine_iterations
+        robust_iterations, target_tree, icp_iterations, icp_anchor, fine, fine_iterations
     )
     points = TRANSFERS[transfer](template, np.asarray(mapped_mm, dtype=np.float64), options)
     if target_surface is not None and points.ndim == 2:
@@ -366,24 +391,17 @@ def _local_icp_transfer(template, mapped_mm, options):
         options.icp_anchor,
     )
     if (
-        options.fine_tree is not None
+        options.fine is not None
         and template.fine_patch_mm is not None
         and options.fine_iterations > 0
     ):
-        # Skulls, 7 targets each from the other 20, WKS: 0.221 -> 0.211 mm (RESULTS.md,
-        # "Full resolution"); the map's anchor only holds the fine patch back (0.3: 0.220,
-        # 0.1: 0.216).
-        rotation, translation = _refine_icp(
+        rotation, translation = _refine_point_to_plane(
             template.fine_patch_mm,
             template.fine_patch_weights,
-            source,
-            images,
-            weights,
             rotation,
             translation,
-            options.fine_tree,
+            options.fine,
             options.fine_iterations,
-            0.0,
         )
     return apply_rigid(rotation, translation, template.landmarks_mm)
 
@@ -416,3 +434,70 @@ def _refine_icp(
             np.concatenate([icp_weights, anchor_weights], axis=1),
         )
     return rotation, translation
+
+
+#: Damping of each point-to-plane step, relative to the patch's size. Skulls, 7 targets each
+#: from the other 20, WKS, full-resolution patches of 0.0272 x the size (RESULTS.md, "Full
+#: resolution"): 0.221 mm without the full-resolution step; point-to-point ICP 0.211 (20
+#: iterations; 50: 0.210); point-to-plane, 20 iterations, damped 0.001: 0.216, 0.01: 0.214,
+#: 0.1: 0.207, 0.3: 0.207 (40 iterations: 0.207), 1: 0.210.
+FINE_DAMPING = 0.3
+
+
+def _refine_point_to_plane(patch, patch_weights, rotation, translation, fine, iterations, keep=0.8):
+    """Damped point-to-plane ICP of each landmark's ``patch`` (L, p, 3) onto ``fine``.
+
+    Point-to-point ICP on a dense surface slides slowly (each step only moves the patch by a
+    fraction of the spacing-limited pull); point-to-plane steps solve for the motion that puts
+    each patch point on the tangent plane of its closest target vertex, so detail locks in
+    within a few steps. Each step is the linearised rigid motion (small rotation about the
+    patch centre, translation) of a 6 x 6 damped least-squares system, the farthest
+    ``1 - keep`` pairs dropped; the damping (:data:`FINE_DAMPING`, in units of the patch's
+    own spread) keeps flat patches, which do not constrain sliding, from drifting.
+    """
+    n_landmarks, n_patch, _ = patch.shape
+    real = patch_weights > 0
+    count = np.maximum(real.sum(1), 1)
+    mean = (patch_weights[..., None] * patch).sum(1) / count[:, None]
+    spread = np.sum(patch_weights[..., None] * (patch - mean[:, None]) ** 2, axis=(1, 2)) / count
+    tree, target_normals = fine.tree, fine.normals
+    for _ in range(max(0, int(iterations))):
+        moved = apply_rigid(rotation[:, None], translation[:, None], patch)
+        distance, nearest = tree.query(moved.reshape(-1, 3))
+        distance = distance.reshape(n_landmarks, n_patch)
+        closest = tree.data[nearest].reshape(moved.shape)
+        normal = target_normals[nearest].reshape(moved.shape)
+        ordered = np.sort(np.where(real, distance, np.inf), axis=1)
+        rank = np.maximum(np.floor(keep * (real.sum(1) - 1)).astype(np.int64), 0)
+        cutoff = ordered[np.arange(n_landmarks), rank][:, None]
+        weight = np.where(real & (distance <= cutoff), 1.0, 0.0)
+        centre = (weight[..., None] * moved).sum(1) / np.maximum(weight.sum(1), 1)[:, None]
+        rows = np.concatenate([np.cross(moved - centre[:, None], normal), normal], axis=2)
+        gap = -np.einsum("lpd,lpd->lp", moved - closest, normal)
+        normal_matrix = np.einsum("lp,lpi,lpj->lij", weight, rows, rows)
+        right = np.einsum("lp,lpi,lp->li", weight, rows, gap)
+        damping = (
+            FINE_DAMPING
+            * weight.sum(1)[:, None]
+            * np.concatenate(
+                [np.repeat(spread[:, None], 3, axis=1), np.ones((n_landmarks, 3))], axis=1
+            )
+        )
+        system = normal_matrix + (damping[..., None] + 1e-12) * np.eye(6)
+        step = np.linalg.solve(system, right[..., None])[..., 0]
+        turn = _rotation_matrices(step[:, :3])
+        # x -> turn (x - centre) + centre + shift, after the current motion.
+        rotation = turn @ rotation
+        translation = np.einsum("lij,lj->li", turn, translation - centre) + centre + step[:, 3:]
+    return rotation, translation
+
+
+def _rotation_matrices(vectors: np.ndarray) -> np.ndarray:
+    """Rodrigues: (L, 3) rotation vectors -> (L, 3, 3) rotation matrices."""
+    angle = np.linalg.norm(vectors, axis=1)
+    axis = vectors / np.maximum(angle, 1e-300)[:, None]
+    cross = np.zeros((len(vectors), 3, 3))
+    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    cross = cross - np.swapaxes(cross, 1, 2)
+    sine, cosine = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3) + sine * cross + (1.0 - cosine) * cross @ cross

@@ -181,13 +181,15 @@ def landmark_target(job: LandmarkJob, specimen: str) -> TargetOutcome:
         )
     operators = work.operators(specimen)
     mesh = work.mesh(specimen)
+    fine = work.fine_mesh(specimen)
     target = Specimen(
         specimen,
         operators,
         mesh.vertices,
         mesh.faces,
         source.get(specimen, operators),
-        fine_vertices=work.fine_vertices(specimen),
+        fine_vertices=None if fine is None else fine.vertices,
+        fine_faces=None if fine is None else fine.faces,
     )
     prediction = job.estimator.predict(target, exclude=exclude)
     points = LandmarkSet(
@@ -323,6 +325,11 @@ def _too_small(work: WorkDir, ids, templates, needed: int) -> set[str]:
     return small
 
 
+def _fine_vertices(work: WorkDir, specimen: str) -> np.ndarray | None:
+    fine = work.fine_mesh(specimen)
+    return None if fine is None else fine.vertices
+
+
 def _landmark_locked(
     work,
     templates,
@@ -374,7 +381,7 @@ def _landmark_locked(
                 meshes[sid].faces,
                 source.get(sid, operators),
                 templates[sid].to_frame(mesh_frame),
-                fine_vertices=work.fine_vertices(sid),
+                fine_vertices=_fine_vertices(work, sid),
             )
         )
     estimator = LandmarkTransfer.from_config(config).fit(fitted)

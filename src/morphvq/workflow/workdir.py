@@ -26,8 +26,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..atomic import write_text_atomic
 from ..config import ShapeSettings, config_from_dict, config_to_dict
 from ..errors import ConfigError, MeshError
@@ -219,15 +217,15 @@ class WorkDir:
         record = self.prepared_record(specimen)
         return read_mesh(self.root / record.mesh)
 
-    def fine_vertices(self, specimen: str) -> np.ndarray | None:
-        """Vertices of the mesh before decimation; None when it was not decimated (or the
-        folder was prepared before they were kept: ``prepare`` again adds them)."""
+    def fine_mesh(self, specimen: str) -> MeshData | None:
+        """The repaired mesh before decimation; None when it was not decimated (or the
+        folder was prepared before it was kept: ``prepare`` again adds it)."""
         record = self.prepared_record(specimen)
         if record.fine_mesh is None:
             return None
         path = self.root / record.fine_mesh
         try:
-            return read_mesh(path).vertices
+            return read_mesh(path)
         except (OSError, MeshError) as exc:
             logger.warning(
                 "%s: full-resolution mesh unreadable (%s); landmarking %s at the prepared "
