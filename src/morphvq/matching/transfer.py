@@ -13,10 +13,10 @@ templates, through leading axes). Strategies:
   template's surface patch around the landmark against the target surface, with the map's
   correspondences kept as an anchor. The map fixes the coarse placement; the geometry of the
   patch removes the map's local, systematic sliding. When the template and the target have
-  full-resolution vertices (``prepare`` keeps them when it decimates), a last ICP of a
-  smaller full-resolution patch against the full-resolution target follows: the fine detail
-  that experts place landmarks on (suture ends, foramina, process tips) is gone at 12,000
-  vertices.
+  full-resolution vertices (``prepare`` keeps them when it decimates), a last, damped
+  point-to-plane ICP of a smaller full-resolution patch against the full-resolution target
+  follows: the fine detail that experts place landmarks on (suture ends, foramina, process
+  tips) is gone at 12,000 vertices.
 """
 
 from __future__ import annotations
