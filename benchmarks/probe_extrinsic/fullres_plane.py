@@ -1,6 +1,6 @@
 """Point-to-plane variant of the full-resolution local ICP (from fullres.py's saved state).
 
-    PROBE_JOBS=1 python fullres_plane.py b    # -> probe_fullres_bp.pkl, scored by fullres_score.py bp
+PROBE_JOBS=1 python fullres_plane.py b    # -> probe_fullres_bp.pkl, scored by fullres_score.py bp
 """
 
 import os
@@ -17,12 +17,9 @@ from morphvq.matching import transfer as TR
 
 # damping of the 6x6 step (relative to the patch's own scale), iterations, trim
 GRID = [(1e-3, 20, 0.8), (1e-2, 20, 0.8), (1e-1, 20, 0.8), (1e-2, 20, 1.0)]
-# PROBE_VARIANTS="0.3,20,0.8;1,40,0.8": damping, iterations, trim
+# PROBE_VARIANTS="0.3,20,0.8;1,40,0.8": damping, iterations, trim[, radius factor, points]
 if os.environ.get("PROBE_VARIANTS"):
-    GRID = [
-        (float(d), int(i), float(t))
-        for d, i, t in (v.split(",") for v in os.environ["PROBE_VARIANTS"].split(";"))
-    ]
+    GRID = [tuple(float(x) for x in v.split(",")) for v in os.environ["PROBE_VARIANTS"].split(";")]
 
 
 def normals(sid):
@@ -44,7 +41,7 @@ def plane_icp(patch, weights, rotation, translation, tree, target_normals, dampi
         y = tree.data[nearest].reshape(n_l, n_p, 3)
         nrm = target_normals[nearest].reshape(n_l, n_p, 3)
         real = weights > 0
-        cutoff = np.quantile(np.where(real, distance, np.nan), trim, axis=1)[:, None]
+        cutoff = np.nanquantile(np.where(real, distance, np.nan), trim, axis=1)[:, None]
         w = np.where(real & (distance <= cutoff + 1e-12), 1.0, 0.0)
         centre = (w[..., None] * moved).sum(1) / np.maximum(w.sum(1), 1)[:, None]
         q = moved - centre[:, None]
@@ -52,8 +49,10 @@ def plane_icp(patch, weights, rotation, translation, tree, target_normals, dampi
         b = -np.einsum("lpd,lpd->lp", moved - y, nrm)
         ata = np.einsum("lp,lpi,lpj->lij", w, a, a)
         atb = np.einsum("lp,lpi,lp->li", w, a, b)
-        damp = damping * w.sum(1)[:, None] * np.concatenate(
-            [np.repeat(scale[:, None] ** 2, 3, 1), np.ones((n_l, 3))], axis=1
+        damp = (
+            damping
+            * w.sum(1)[:, None]
+            * np.concatenate([np.repeat(scale[:, None] ** 2, 3, 1), np.ones((n_l, 3))], axis=1)
         )
         step = np.linalg.solve(ata + (damp[..., None] + 1e-12) * np.eye(6), atb[..., None])[..., 0]
         omega, tau = step[:, :3], step[:, 3:]
@@ -79,10 +78,13 @@ def one(item):
         template = F.est.templates_[i]
         _, _, rot, tr, *_ = row["state"]
         new = dict(fit=row["fit"], snap=row["snap"])
-        patch, pw, _ = F.full_patches(template, F.full(F.ids[i])[0], 0.5)
-        for damping, its, trim in GRID:
-            r2, t2 = plane_icp(patch, pw, rot, tr, full_tree, nrm, damping, its, trim)
-            new[f"plane{damping}i{its}t{trim}"] = TR.apply_rigid(r2, t2, template.landmarks_mm)
+        for damping, its, trim, *rest in GRID:
+            factor, size = rest if rest else (0.5, 256)
+            F.MAX_PATCH = int(size)
+            patch, pw, _ = F.full_patches(template, F.full(F.ids[i])[0], factor)
+            r2, t2 = plane_icp(patch, pw, rot, tr, full_tree, nrm, damping, int(its), trim)
+            name = f"plane{damping}i{int(its)}t{trim}" + (f"f{factor}p{int(size)}" if rest else "")
+            new[name] = TR.apply_rigid(r2, t2, template.landmarks_mm)
         out[i] = new
     return sid, out
 

@@ -53,7 +53,9 @@ def one(item):
                     its,
                     anchor,
                 )
-                new[f"f{factor}a{anchor}i{its}p{int(size)}"] = TR.apply_rigid(r2, t2, template.landmarks_mm)
+                new[f"f{factor}a{anchor}i{its}p{int(size)}"] = TR.apply_rigid(
+                    r2, t2, template.landmarks_mm
+                )
         out[i] = new
     return sid, out
 
