@@ -79,11 +79,15 @@ def one(item):
         _, _, rot, tr, *_ = row["state"]
         new = dict(fit=row["fit"], snap=row["snap"])
         for damping, its, trim, *rest in GRID:
-            factor, size = rest if rest else (0.5, 256)
+            factor, size = rest[:2] if rest else (0.5, 256)
+            r1, t1 = rot, tr
             F.MAX_PATCH = int(size)
+            if len(rest) > 2:  # a first stage on a larger patch (10 iterations)
+                big, bw, _ = F.full_patches(template, F.full(F.ids[i])[0], rest[2])
+                r1, t1 = plane_icp(big, bw, rot, tr, full_tree, nrm, damping, 10, trim)
             patch, pw, _ = F.full_patches(template, F.full(F.ids[i])[0], factor)
-            r2, t2 = plane_icp(patch, pw, rot, tr, full_tree, nrm, damping, int(its), trim)
-            name = f"plane{damping}i{int(its)}t{trim}" + (f"f{factor}p{int(size)}" if rest else "")
+            r2, t2 = plane_icp(patch, pw, r1, t1, full_tree, nrm, damping, int(its), trim)
+            name = f"plane{damping}i{int(its)}t{trim}" + "".join(f"_{x}" for x in rest)
             new[name] = TR.apply_rigid(r2, t2, template.landmarks_mm)
         out[i] = new
     return sid, out

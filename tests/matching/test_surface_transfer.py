@@ -176,9 +176,10 @@ def test_fine_local_icp_finds_detail_the_prepared_mesh_lost():
         fine_vertices_mm=fine.vertices,
         fine_patch_radius_mm=0.5,
     )
-    real = template.fine_patch_weights > 0
-    near = np.linalg.norm(template.fine_patch_mm - landmarks[:, None], axis=2) <= 0.5
-    assert np.all(near[real])
+    (wide, wide_weights), (patch, weights) = template.fine_patches
+    for points, real, radius in ((wide, wide_weights > 0, 1.0), (patch, weights > 0, 0.5)):
+        assert np.all(np.linalg.norm(points - landmarks[:, None], axis=2)[real] <= radius)
+    assert wide_weights.sum() > weights.sum()
     tree = cKDTree(vertices)
     slid = vertices[tree.query(vertices[template.query_vertices] + np.array([0.2, 0.1, 0.0]))[1]]
     options = dict(target_tree=tree, icp_anchor=0.05)

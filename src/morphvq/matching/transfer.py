@@ -112,9 +112,10 @@ class TemplateLandmarks:
     surface_offset_mm : (L,) float64
         Signed distance of each landmark from the template surface along the outward normal
         (experts place some landmarks just beyond a thin edge or inside a notch).
-    fine_patch_mm, fine_patch_weights : (L, r, 3), (L, r) float64, optional
+    fine_patches : tuple of ((L, r, 3), (L, r)) float64 pairs
         Full-resolution template vertices around each landmark (padded, weights 0 on padding)
-        for the last, full-resolution ICP; None without a full-resolution mesh.
+        for the last, full-resolution ICP, coarse to fine: twice the fine radius, then the
+        fine radius; empty without a full-resolution mesh.
     """
 
     landmarks_mm: np.ndarray
@@ -128,8 +129,7 @@ class TemplateLandmarks:
     patch_mm: np.ndarray | None = None
     patch_weights: np.ndarray | None = None
     surface_offset_mm: np.ndarray | None = None
-    fine_patch_mm: np.ndarray | None = None
-    fine_patch_weights: np.ndarray | None = None
+    fine_patches: tuple = ()
 
     @classmethod
     def build(
@@ -163,7 +163,8 @@ class TemplateLandmarks:
             Surface patch of the local ICP (``"local_icp"``).
         fine_vertices_mm : (n_full, 3) float, optional
             The template's full-resolution vertices (same frame): their patches within
-            ``fine_patch_radius_mm`` (at most ``max_fine_patch`` points) drive the last ICP.
+            ``2 * fine_patch_radius_mm``, then ``fine_patch_radius_mm`` (at most
+            ``max_fine_patch`` points each) drive the last ICP.
         """
         vertices_mm = np.asarray(vertices_mm, dtype=np.float64)
         landmarks_mm = np.asarray(landmarks_mm, dtype=np.float64).reshape(-1, 3)
@@ -188,19 +189,16 @@ class TemplateLandmarks:
         patch, patch_weights = _surface_patches(
             vertices_mm, tree, landmarks_mm, vertices_mm[nearest], patch_radius_mm, max_patch, rng
         )
-        fine_patch = fine_weights = None
+        fine_patches = ()
         if fine_vertices_mm is not None:
             fine = np.asarray(fine_vertices_mm, dtype=np.float64)
             fine_tree = cKDTree(fine)
             fine_nearest = fine[fine_tree.query(landmarks_mm)[1]]
-            fine_patch, fine_weights = _surface_patches(
-                fine,
-                fine_tree,
-                landmarks_mm,
-                fine_nearest,
-                fine_patch_radius_mm,
-                max_fine_patch,
-                rng,
+            fine_patches = tuple(
+                _surface_patches(
+                    fine, fine_tree, landmarks_mm, fine_nearest, radius, max_fine_patch, rng
+                )
+                for radius in (2.0 * fine_patch_radius_mm, fine_patch_radius_mm)
             )
         corners = surface.corners(faces)
         query = np.unique(np.concatenate([nearest, corners.ravel(), neighborhood.ravel()]))
@@ -216,8 +214,7 @@ class TemplateLandmarks:
             patch_mm=patch,
             patch_weights=patch_weights,
             surface_offset_mm=offset,
-            fine_patch_mm=fine_patch,
-            fine_patch_weights=fine_weights,
+            fine_patches=fine_patches,
         )
 
     def local_index(self, vertex_indices: np.ndarray) -> np.ndarray:
@@ -390,19 +387,20 @@ def _local_icp_transfer(template, mapped_mm, options):
         options.icp_iterations,
         options.icp_anchor,
     )
-    if (
-        options.fine is not None
-        and template.fine_patch_mm is not None
-        and options.fine_iterations > 0
-    ):
-        rotation, translation = _refine_point_to_plane(
-            template.fine_patch_mm,
-            template.fine_patch_weights,
-            rotation,
-            translation,
-            options.fine,
-            options.fine_iterations,
-        )
+    if options.fine is not None and options.fine_iterations > 0:
+        # Coarse to fine: half the iterations on the wide patch (the prepared resolution's
+        # patch radius), then all of them on the fine one. Skull probe (RESULTS.md, "Full
+        # resolution"): 0.206 mm with the fine patch alone, 0.202 with the wide one first.
+        last = len(template.fine_patches) - 1
+        for stage, (patch, patch_weights) in enumerate(template.fine_patches):
+            rotation, translation = _refine_point_to_plane(
+                patch,
+                patch_weights,
+                rotation,
+                translation,
+                options.fine,
+                options.fine_iterations if stage == last else options.fine_iterations // 2,
+            )
     return apply_rigid(rotation, translation, template.landmarks_mm)
 
 
@@ -439,8 +437,8 @@ def _refine_icp(
 #: Damping of each point-to-plane step, relative to the patch's size. Skulls, 7 targets each
 #: from the other 20, WKS, full-resolution patches of 0.0272 x the size (RESULTS.md, "Full
 #: resolution"): 0.221 mm without the full-resolution step; point-to-point ICP 0.211 (20
-#: iterations; 50: 0.210); point-to-plane, 20 iterations, damped 0.001: 0.216, 0.01: 0.214,
-#: 0.1: 0.207, 0.3: 0.207 (40 iterations: 0.207), 1: 0.210.
+#: iterations; 50: 0.210); point-to-plane, 20 iterations, damped 0.1: 0.207, 0.3: 0.206,
+#: 1: 0.209.
 FINE_DAMPING = 0.3
 
 
